@@ -1,0 +1,89 @@
+"""The `geolocate` command: a thin typer shell over the package's functions."""
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from typer.core import TyperGroup
+
+from geolocate import __version__
+from geolocate.config import Settings
+from geolocate.errors import GeolocateError
+
+err_console = Console(stderr=True)
+
+
+class _Group(TyperGroup):
+    """Root group: a GeolocateError becomes one line on stderr and its exit code."""
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except GeolocateError as exc:
+            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            raise typer.Exit(exc.exit_code) from None
+
+
+app = typer.Typer(
+    cls=_Group,
+    name="geolocate",
+    help="Tell where a photo was taken by matching it against geotagged photos.\n\n"
+    "Command groups, one example each:\n\n"
+    "  geolocate db status        bring up the catalogue and show its schema revision",
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,  # database URLs carry passwords
+    rich_markup_mode=None,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"geolocate {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    ctx: typer.Context,
+    database_url: Annotated[
+        str | None,
+        typer.Option(
+            "--database-url",
+            help="PostGIS database URL (postgresql://USER:PASS@HOST:PORT/DB). "
+            "Default: GEOLOCATE_DATABASE_URL, else the embedded database in the data folder.",
+            show_default=False,
+        ),
+    ] = None,
+    data_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--data-dir",
+            help="Data folder (features, indexes, embedded database). "
+            "Default: GEOLOCATE_DATA_DIR, else a per-user folder.",
+            show_default=False,
+        ),
+    ] = None,
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
+    overrides = {"database_url": database_url, "data_dir": data_dir}
+    ctx.obj = Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def settings_of(ctx: typer.Context) -> Settings:
+    settings = ctx.find_root().obj
+    assert isinstance(settings, Settings)
+    return settings
+
+
+from geolocate.cli import db as _db  # noqa: E402  (registers the group on app)
+
+app.add_typer(_db.app, name="db")
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,165 @@
+"""`geolocate db`: the catalogue database — embedded cluster and schema migrations."""
+
+import json
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from sqlalchemy import text
+from sqlalchemy.engine import make_url
+
+from geolocate import schema
+from geolocate.config import Settings
+from geolocate.database import cluster_for, connect, open_catalogue
+from geolocate.errors import ConfigError, SchemaError
+
+app = typer.Typer(
+    help="The catalogue database: the embedded PostGIS and schema migrations.\n\n"
+    "Example: geolocate db status",
+    no_args_is_help=True,
+)
+out = Console(highlight=False, soft_wrap=True)
+
+
+def _settings(ctx: typer.Context) -> Settings:
+    from geolocate.cli import settings_of
+
+    return settings_of(ctx)
+
+
+def _embedded_only(settings: Settings, command: str) -> None:
+    if not settings.embedded:
+        raise ConfigError(
+            f"`geolocate db {command}` manages the embedded database, but a database URL is "
+            "configured: unset GEOLOCATE_DATABASE_URL / --database-url to use the embedded one"
+        )
+
+
+@app.command()
+def start(ctx: typer.Context) -> None:
+    """Start the embedded PostGIS (creating and migrating it on first use).
+
+    Starting a running database is harmless. Example: geolocate db start
+    """
+    settings = _settings(ctx)
+    _embedded_only(settings, "start")
+    cluster = cluster_for(settings)
+    started = cluster.start()
+    open_catalogue(settings)
+    state = cluster.status()
+    verb = "started" if started else "already running"
+    out.print(f"embedded PostGIS {verb} (pid {state.pid}, socket {state.socket_dir})")
+
+
+@app.command()
+def stop(ctx: typer.Context) -> None:
+    """Stop the embedded PostGIS cleanly. Example: geolocate db stop"""
+    settings = _settings(ctx)
+    _embedded_only(settings, "stop")
+    stopped = cluster_for(settings).stop()
+    out.print("embedded PostGIS stopped" if stopped else "embedded PostGIS was not running")
+
+
+@app.command()
+def status(
+    ctx: typer.Context,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Bring up the catalogue and report server, PostGIS and schema revision.
+
+    Example: geolocate db status --json
+    """
+    settings = _settings(ctx)
+    engine = open_catalogue(settings) if settings.embedded else connect(settings)
+    st = schema.state(engine)
+    with engine.connect() as conn:
+        server = conn.execute(text("SHOW server_version")).scalar_one()
+        postgis = conn.execute(text("SELECT postgis_lib_version()")).scalar_one()
+    report: dict[str, Any] = {
+        "database": "embedded" if settings.embedded else "external",
+        "url": engine.url.render_as_string(hide_password=True),
+        "data_dir": str(settings.data_dir),
+        "server_version": server,
+        "postgis_version": postgis,
+        "schema_revision": st.current,
+        "schema_head": st.head,
+        "schema_up_to_date": st.up_to_date,
+    }
+    if settings.embedded:
+        cluster = cluster_for(settings).status()
+        report.update(pid=cluster.pid, socket_dir=str(cluster.socket_dir), cluster=str(cluster.root))
+    if as_json:
+        typer.echo(json.dumps(report))
+        return
+    for key, value in report.items():
+        out.print(f"{key:18} {value}")
+    if not st.up_to_date:
+        out.print("schema is not current: run `geolocate db upgrade`")
+
+
+@app.command()
+def url(
+    ctx: typer.Context,
+    show_password: Annotated[
+        bool, typer.Option("--show-password", help="Print the password instead of ***.")
+    ] = False,
+) -> None:
+    """Print the catalogue's connection URL (usable by psql and as GEOLOCATE_DATABASE_URL).
+
+    Example: psql "$(geolocate db url)"
+    """
+    settings = _settings(ctx)
+    if settings.database_url is not None:
+        parsed = make_url(settings.database_url)
+    else:
+        cluster = cluster_for(settings)
+        cluster.start()
+        open_catalogue(settings)
+        parsed = make_url(cluster.url())
+    typer.echo(parsed.render_as_string(hide_password=not show_password))
+
+
+@app.command()
+def upgrade(
+    ctx: typer.Context,
+    revision: Annotated[str, typer.Argument(help="Target revision.")] = "head",
+) -> None:
+    """Migrate the catalogue to REVISION (default: head) and apply db/*.sql.
+
+    Example: geolocate db upgrade
+    """
+    engine = connect(_settings(ctx))
+    schema.upgrade(engine, revision)
+    out.print(f"schema at {schema.state(engine).describe()}")
+
+
+@app.command()
+def downgrade(
+    ctx: typer.Context,
+    revision: Annotated[str, typer.Argument(help="Target revision: an id, -1, or base.")],
+) -> None:
+    """Migrate the catalogue down to REVISION. Example: geolocate db downgrade -1"""
+    engine = connect(_settings(ctx))
+    schema.downgrade(engine, revision)
+    out.print(f"schema at {schema.state(engine).describe()}")
+
+
+@app.command()
+def current(ctx: typer.Context) -> None:
+    """Print the catalogue's schema revision. Example: geolocate db current"""
+    engine = connect(_settings(ctx))
+    out.print(schema.state(engine).describe())
+
+
+@app.command()
+def check(ctx: typer.Context) -> None:
+    """Exit non-zero unless the schema matches this version exactly (revision, tables, db/ files).
+
+    Example: geolocate db check
+    """
+    engine = connect(_settings(ctx))
+    problems = schema.check(engine)
+    if problems:
+        raise SchemaError("; ".join(problems))
+    out.print(f"schema OK at {schema.state(engine).describe()}")
+

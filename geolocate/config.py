@@ -1,0 +1,59 @@
+"""Settings, read once from ``GEOLOCATE_*`` variables and CLI options.
+
+Business code receives a :class:`Settings` object; nothing else reads the environment.
+"""
+
+import os
+from pathlib import Path
+
+import platformdirs
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def default_data_dir() -> Path:
+    """Per-user data folder; ``/var/lib/geolocate`` for root.
+
+    As root the embedded server runs as the ``postgres`` account, which cannot enter
+    ``/root``: a system folder keeps the default usable.
+    """
+    if os.geteuid() == 0:
+        return Path("/var/lib/geolocate")
+    return platformdirs.user_data_path("geolocate")
+
+
+class Settings(BaseSettings):
+    """Where the catalogue and the data live."""
+
+    model_config = SettingsConfigDict(env_prefix="GEOLOCATE_", extra="ignore")
+
+    database_url: str | None = Field(
+        default=None,
+        description="SQLAlchemy/libpq URL of an existing PostGIS database. "
+        "Unset: run the embedded PostGIS cluster inside the data folder.",
+    )
+    data_dir: Path = Field(default_factory=default_data_dir)
+    pg_bindir: Path | None = Field(
+        default=None,
+        description="Folder with the PostgreSQL server binaries (postgres, initdb, pg_ctl). "
+        "Unset: `pg_config --bindir`, else the newest /usr/lib/postgresql/*/bin.",
+    )
+    embedded_tcp_port: int | None = Field(
+        default=None,
+        description="Also listen on 127.0.0.1:PORT (password auth). Unset: Unix socket only.",
+    )
+
+    @field_validator("data_dir", mode="after")
+    @classmethod
+    def _absolute(cls, value: Path) -> Path:
+        return value.expanduser().absolute()
+
+    @field_validator("database_url", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        return None if value == "" else value
+
+    @property
+    def embedded(self) -> bool:
+        """True when the tool runs its own PostGIS cluster."""
+        return self.database_url is None

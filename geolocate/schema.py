@@ -1,0 +1,190 @@
+"""The catalogue schema: Alembic migrations for tables, ``db/*.sql`` for functions and views.
+
+Tables belong to migrations (``migrations/versions``). Functions, triggers and views belong
+to the idempotent files in ``db/`` (``CREATE OR REPLACE``), applied in name order whenever a
+migration run ends at head, and recorded with their sha256 in ``schema_sql_files`` — the
+"repeatable migration" pattern: a file can change without a new revision, and an old
+revision never runs a newer file against tables that do not exist yet.
+"""
+
+import hashlib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from alembic import command
+from alembic.autogenerate import compare_metadata
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Connection, Engine, text
+
+from geolocate.errors import SchemaError
+
+# PostGIS's own tables: never part of our drift checks.
+POSTGIS_TABLES = frozenset(
+    {"spatial_ref_sys", "geometry_columns", "geography_columns", "raster_columns",
+     "raster_overviews", "layer", "topology"}
+)
+
+
+def package_dir(name: str) -> Path:
+    """A folder shipped inside the package (``sql`` or ``migrations``)."""
+    return Path(str(resources.files("geolocate") / name))
+
+
+def sql_files() -> list[Path]:
+    return sorted(package_dir("sql").glob("*.sql"))
+
+
+def sha256_of(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def include_object(obj: Any, name: str | None, obj_type: str, reflected: bool, compare_to: Any) -> bool:
+    """Alembic filter: leave PostGIS's tables and schemas out of autogenerate and drift checks."""
+    if obj_type == "table" and name in POSTGIS_TABLES:
+        return False
+    return not (obj_type == "table" and getattr(obj, "schema", None) in ("topology", "tiger"))
+
+
+def alembic_config(connection: Connection | None = None) -> Config:
+    """An Alembic config on the packaged migrations, optionally bound to ``connection``."""
+    config = Config()
+    config.set_main_option("script_location", str(package_dir("migrations")))
+    if connection is not None:
+        config.attributes["connection"] = connection
+    return config
+
+
+def head_revision() -> str:
+    heads = ScriptDirectory.from_config(alembic_config()).get_heads()
+    if len(heads) != 1:
+        raise SchemaError(f"the migrations have {len(heads)} heads ({', '.join(heads)}); expected 1")
+    return heads[0]
+
+
+def current_revision(connection: Connection) -> str | None:
+    return MigrationContext.configure(connection).get_current_revision()
+
+
+def apply_sql_files(connection: Connection) -> list[str]:
+    """(Re)apply every ``db/*.sql`` file; returns the names whose content changed."""
+    changed = []
+    recorded = dict(connection.execute(text("SELECT name, sha256 FROM schema_sql_files")).all())
+    for path in sql_files():
+        digest = sha256_of(path)
+        # Raw DBAPI cursor: a file holds many statements and may contain '%' or ':name'.
+        dbapi = connection.connection.driver_connection
+        assert dbapi is not None
+        with dbapi.cursor() as cursor:
+            cursor.execute(path.read_text())
+        if recorded.get(path.name) != digest:
+            changed.append(path.name)
+        connection.execute(
+            text(
+                "INSERT INTO schema_sql_files (name, sha256) VALUES (:n, :h) "
+                "ON CONFLICT (name) DO UPDATE SET sha256 = EXCLUDED.sha256, applied_at = now()"
+            ),
+            {"n": path.name, "h": digest},
+        )
+    return changed
+
+
+def stale_sql_files(connection: Connection) -> list[str]:
+    """Names of ``db/*.sql`` files whose current content the database does not run."""
+    recorded = dict(connection.execute(text("SELECT name, sha256 FROM schema_sql_files")).all())
+    return [p.name for p in sql_files() if recorded.get(p.name) != sha256_of(p)]
+
+
+@dataclass(frozen=True)
+class SchemaState:
+    current: str | None
+    head: str
+    known: bool
+    stale_files: tuple[str, ...] = ()
+
+    @property
+    def at_head(self) -> bool:
+        return self.current == self.head
+
+    @property
+    def up_to_date(self) -> bool:
+        return self.at_head and not self.stale_files
+
+    def describe(self) -> str:
+        if self.current is None:
+            return f"empty (no schema; head is {self.head})"
+        if self.at_head and self.stale_files:
+            return f"{self.current} (head; db/ files not applied: {', '.join(self.stale_files)})"
+        if self.at_head:
+            return f"{self.current} (head)"
+        if not self.known:
+            return f"{self.current} (unknown to this geolocate; head is {self.head})"
+        return f"{self.current} (behind head {self.head})"
+
+
+def state(engine: Engine) -> SchemaState:
+    head = head_revision()
+    with engine.connect() as conn:
+        current = current_revision(conn)
+        stale = tuple(stale_sql_files(conn)) if current == head else ()
+    script = ScriptDirectory.from_config(alembic_config())
+    known = current is None or _revision_exists(script, current)
+    return SchemaState(current=current, head=head, known=known, stale_files=stale)
+
+
+def _revision_exists(script: ScriptDirectory, revision: str) -> bool:
+    try:
+        return script.get_revision(revision) is not None
+    except Exception:  # alembic raises several types for unknown ids
+        return False
+
+
+def require_current(engine: Engine) -> None:
+    """Raise SchemaError unless the catalogue is at this version's head revision."""
+    st = state(engine)
+    if st.up_to_date:
+        return
+    if not st.known:
+        raise SchemaError(
+            f"the database is at schema revision {st.current}, unknown to this geolocate "
+            f"(head {st.head}): it was migrated by a newer geolocate — upgrade geolocate, "
+            "or run `geolocate db upgrade` if it is a branch of ours"
+        )
+    raise SchemaError(
+        f"the database schema is {st.describe()}: run `geolocate db upgrade`"
+    )
+
+
+def upgrade(engine: Engine, revision: str = "head") -> None:
+    st = state(engine)
+    if not st.known:
+        require_current(engine)
+    with engine.begin() as conn:
+        command.upgrade(alembic_config(conn), revision)
+
+
+def downgrade(engine: Engine, revision: str) -> None:
+    with engine.begin() as conn:
+        command.downgrade(alembic_config(conn), revision)
+
+
+def check(engine: Engine) -> list[str]:
+    """Everything that differs between the database and this version; empty when all agree."""
+    from geolocate.models import Base
+
+    st = state(engine)
+    if not st.at_head:
+        return [f"schema revision is {st.describe()}: run `geolocate db upgrade`"]
+    problems = []
+    with engine.connect() as conn:
+        context = MigrationContext.configure(
+            conn, opts={"include_object": include_object, "compare_type": True}
+        )
+        for diff in compare_metadata(context, Base.metadata):
+            problems.append(f"table definitions differ from the models: {diff}")
+        for name in stale_sql_files(conn):
+            problems.append(f"db/{name} is not applied in its current form: run `geolocate db upgrade`")
+    return problems

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Install what geolocate needs on Debian/Ubuntu, then the Python environment.
+# Safe to re-run: each step is skipped when already done.
+#   scripts/bootstrap.sh [VENV_DIR]
+set -euo pipefail
+venv=${1:-.venv}
+here=$(cd "$(dirname "$0")/.." && pwd)
+
+sudo_() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }
+
+have_postgis() {
+    ls /usr/share/postgresql/*/extension/postgis.control >/dev/null 2>&1 &&
+        ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1
+}
+
+need=()
+have_postgis || need+=(postgresql)
+python3 -c 'import venv, ensurepip' 2>/dev/null || need+=(python3-venv)
+command -v runuser >/dev/null || need+=(util-linux)
+if [ ${#need[@]} -gt 0 ] || ! have_postgis; then
+    if ! command -v apt-get >/dev/null; then
+        echo "error: install PostgreSQL with PostGIS 3 and python3-venv with your package manager" >&2
+        exit 1
+    fi
+    echo "installing system packages (PostgreSQL, PostGIS, python3-venv)..."
+    sudo_ apt-get update -q
+    sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+        postgresql python3-venv python3-dev
+    # The PostGIS package is named after the server's major version.
+    major=$(ls /usr/lib/postgresql | sort -n | tail -n 1)
+    sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+        "postgresql-${major}-postgis-3"
+fi
+# Debian's package starts a system cluster on port 5432; geolocate never uses it.
+
+stamp="$venv/.geolocate-installed"
+if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
+    echo "creating the Python environment in $venv..."
+    [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
+    "$venv/bin/python" -m pip install -q --upgrade "pip>=25.1"
+    "$venv/bin/python" -m pip install -q -e "$here" --group "$here/pyproject.toml:dev"
+    touch "$stamp"
+fi
