@@ -97,7 +97,9 @@ def find_postgres(bindir: Path | None = None) -> PostgresInstall:
         if all((candidate / name).is_file() for name in SERVER_BINARIES):
             major = _major_of(candidate)
             return PostgresInstall(candidate, major, _sharedir_of(candidate, major))
-    where = f"in {bindir}" if bindir is not None else "(looked at pg_config and /usr/lib/postgresql)"
+    where = (
+        f"in {bindir}" if bindir is not None else "(looked at pg_config and /usr/lib/postgresql)"
+    )
     raise PostgresNotInstalled(
         f"PostgreSQL server binaries (postgres, initdb, pg_ctl) not found {where}: "
         f"install them with `{install_hint()}`, or point GEOLOCATE_PG_BINDIR at them"
@@ -245,8 +247,17 @@ class EmbeddedCluster:
             if self._live_postmaster() is None:
                 return False
             self._server_cmd(
-                [self.install.binary("pg_ctl"), "stop", "-D", str(self.pgdata), "-m", "fast",
-                 "-w", "-t", "60"],
+                [
+                    self.install.binary("pg_ctl"),
+                    "stop",
+                    "-D",
+                    str(self.pgdata),
+                    "-m",
+                    "fast",
+                    "-w",
+                    "-t",
+                    "60",
+                ],
                 "stop",
             )
         return True
@@ -254,6 +265,12 @@ class EmbeddedCluster:
     # -- internals ---------------------------------------------------------------
 
     def _prepare_root(self) -> None:
+        socket_path = self.socket_dir / f".s.PGSQL.{self.tcp_port or DEFAULT_SOCKET_PORT}.lock"
+        if len(str(socket_path)) > MAX_SOCKET_PATH:
+            raise DataDirError(
+                f"data dir {self.data_dir} is too deep for a Unix socket "
+                f"({len(str(socket_path))} > {MAX_SOCKET_PATH} characters): choose a shorter path"
+            )
         try:
             self.root.mkdir(parents=True, exist_ok=True)
             probe = self.root / ".write-test"
@@ -264,12 +281,6 @@ class EmbeddedCluster:
                 f"data dir {self.data_dir} is not writable ({exc.strerror}): choose another "
                 "with --data-dir or GEOLOCATE_DATA_DIR"
             ) from None
-        socket_path = self.socket_dir / f".s.PGSQL.{self.tcp_port or DEFAULT_SOCKET_PORT}.lock"
-        if len(str(socket_path)) > MAX_SOCKET_PATH:
-            raise DataDirError(
-                f"data dir {self.data_dir} is too deep for a Unix socket "
-                f"({len(str(socket_path))} > {MAX_SOCKET_PATH} characters): choose a shorter path"
-            )
         self.socket_dir.mkdir(exist_ok=True)
         if self.as_root:
             shutil.chown(self.root, SERVER_ACCOUNT, SERVER_ACCOUNT)
@@ -321,9 +332,12 @@ class EmbeddedCluster:
         self._server_cmd(
             [
                 install.binary("initdb"),
-                "-D", str(scratch),
-                "-U", DB_USER,
-                "-E", "UTF8",
+                "-D",
+                str(scratch),
+                "-U",
+                DB_USER,
+                "-E",
+                "UTF8",
                 "--no-locale",
                 "--auth-local=trust",  # the socket folder is 0700: only its owner (and root)
                 "--auth-host=scram-sha-256",
@@ -352,8 +366,17 @@ class EmbeddedCluster:
             f"-c unix_socket_directories='{self.socket_dir}' -c unix_socket_permissions=0700"
         )
         argv = [
-            install.binary("pg_ctl"), "start", "-D", str(self.pgdata), "-l", str(self.log_file),
-            "-w", "-t", "60", "-o", options,
+            install.binary("pg_ctl"),
+            "start",
+            "-D",
+            str(self.pgdata),
+            "-l",
+            str(self.log_file),
+            "-w",
+            "-t",
+            "60",
+            "-o",
+            options,
         ]
         # After a crash, orphaned backends can hold the old shared memory for a moment.
         for attempt in range(5):
@@ -368,12 +391,12 @@ class EmbeddedCluster:
     def _ensure_database(self) -> None:
         """Create the ``geolocate`` database with PostGIS on first start."""
         state = self.status()
-        conninfo = {"host": str(state.socket_dir), "port": state.port, "user": DB_USER}
-        with psycopg.connect(dbname="postgres", autocommit=True, **conninfo) as conn:
+        where = f"host={state.socket_dir} port={state.port} user={DB_USER}"
+        with psycopg.connect(f"{where} dbname=postgres", autocommit=True) as conn:
             exists = conn.execute("SELECT 1 FROM pg_database WHERE datname = %s", (DB_NAME,))
             if exists.fetchone() is None:
                 conn.execute(f'CREATE DATABASE "{DB_NAME}"')
-        with psycopg.connect(dbname=DB_NAME, autocommit=True, **conninfo) as conn:
+        with psycopg.connect(f"{where} dbname={DB_NAME}", autocommit=True) as conn:
             conn.execute("CREATE EXTENSION IF NOT EXISTS postgis")
 
     def _log_tail(self) -> str:

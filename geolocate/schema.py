@@ -24,8 +24,15 @@ from geolocate.errors import SchemaError
 
 # PostGIS's own tables: never part of our drift checks.
 POSTGIS_TABLES = frozenset(
-    {"spatial_ref_sys", "geometry_columns", "geography_columns", "raster_columns",
-     "raster_overviews", "layer", "topology"}
+    {
+        "spatial_ref_sys",
+        "geometry_columns",
+        "geography_columns",
+        "raster_columns",
+        "raster_overviews",
+        "layer",
+        "topology",
+    }
 )
 
 
@@ -42,7 +49,9 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def include_object(obj: Any, name: str | None, obj_type: str, reflected: bool, compare_to: Any) -> bool:
+def include_object(
+    obj: Any, name: str | None, obj_type: str, reflected: bool, compare_to: Any
+) -> bool:
     """Alembic filter: leave PostGIS's tables and schemas out of autogenerate and drift checks."""
     if obj_type == "table" and name in POSTGIS_TABLES:
         return False
@@ -61,7 +70,9 @@ def alembic_config(connection: Connection | None = None) -> Config:
 def head_revision() -> str:
     heads = ScriptDirectory.from_config(alembic_config()).get_heads()
     if len(heads) != 1:
-        raise SchemaError(f"the migrations have {len(heads)} heads ({', '.join(heads)}); expected 1")
+        raise SchemaError(
+            f"the migrations have {len(heads)} heads ({', '.join(heads)}); expected 1"
+        )
     return heads[0]
 
 
@@ -69,10 +80,16 @@ def current_revision(connection: Connection) -> str | None:
     return MigrationContext.configure(connection).get_current_revision()
 
 
+def recorded_sql_files(connection: Connection) -> dict[str, str]:
+    """File name -> sha256 of the ``db/*.sql`` files as last applied to this database."""
+    rows = connection.execute(text("SELECT name, sha256 FROM schema_sql_files"))
+    return {str(row[0]): str(row[1]) for row in rows}
+
+
 def apply_sql_files(connection: Connection) -> list[str]:
     """(Re)apply every ``db/*.sql`` file; returns the names whose content changed."""
     changed = []
-    recorded = dict(connection.execute(text("SELECT name, sha256 FROM schema_sql_files")).all())
+    recorded = recorded_sql_files(connection)
     for path in sql_files():
         digest = sha256_of(path)
         # Raw DBAPI cursor: a file holds many statements and may contain '%' or ':name'.
@@ -94,7 +111,7 @@ def apply_sql_files(connection: Connection) -> list[str]:
 
 def stale_sql_files(connection: Connection) -> list[str]:
     """Names of ``db/*.sql`` files whose current content the database does not run."""
-    recorded = dict(connection.execute(text("SELECT name, sha256 FROM schema_sql_files")).all())
+    recorded = recorded_sql_files(connection)
     return [p.name for p in sql_files() if recorded.get(p.name) != sha256_of(p)]
 
 
@@ -153,9 +170,7 @@ def require_current(engine: Engine) -> None:
             f"(head {st.head}): it was migrated by a newer geolocate — upgrade geolocate, "
             "or run `geolocate db upgrade` if it is a branch of ours"
         )
-    raise SchemaError(
-        f"the database schema is {st.describe()}: run `geolocate db upgrade`"
-    )
+    raise SchemaError(f"the database schema is {st.describe()}: run `geolocate db upgrade`")
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
@@ -186,5 +201,7 @@ def check(engine: Engine) -> list[str]:
         for diff in compare_metadata(context, Base.metadata):
             problems.append(f"table definitions differ from the models: {diff}")
         for name in stale_sql_files(conn):
-            problems.append(f"db/{name} is not applied in its current form: run `geolocate db upgrade`")
+            problems.append(
+                f"db/{name} is not applied in its current form: run `geolocate db upgrade`"
+            )
     return problems

@@ -17,9 +17,10 @@ from geolocate.schema import apply_sql_files, include_object
 
 
 def _include(obj, name, obj_type, reflected, compare_to):  # type: ignore[no-untyped-def]
-    return include_object(obj, name, obj_type, reflected, compare_to) and (
-        alembic_helpers.include_object(obj, name, obj_type, reflected, compare_to)
+    spatial_internal = not alembic_helpers.include_object(  # type: ignore[no-untyped-call]
+        obj, name, obj_type, reflected, compare_to
     )
+    return include_object(obj, name, obj_type, reflected, compare_to) and not spatial_internal
 
 
 def run(connection: Connection) -> None:

@@ -17,7 +17,7 @@ err_console = Console(stderr=True)
 class _Group(TyperGroup):
     """Root group: a GeolocateError becomes one line on stderr and its exit code."""
 
-    def invoke(self, ctx: typer.Context) -> Any:
+    def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
         try:
             return super().invoke(ctx)
         except GeolocateError as exc:
@@ -70,7 +70,7 @@ def root(
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
     ] = False,
 ) -> None:
-    overrides = {"database_url": database_url, "data_dir": data_dir}
+    overrides: dict[str, Any] = {"database_url": database_url, "data_dir": data_dir}
     ctx.obj = Settings(**{k: v for k, v in overrides.items() if v is not None})
 
 

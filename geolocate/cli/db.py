@@ -74,20 +74,24 @@ def status(
     st = schema.state(engine)
     with engine.connect() as conn:
         server = conn.execute(text("SHOW server_version")).scalar_one()
-        postgis = conn.execute(text("SELECT postgis_lib_version()")).scalar_one()
+        postgis = conn.execute(
+            text("SELECT extversion FROM pg_extension WHERE extname = 'postgis'")
+        ).scalar_one_or_none()
     report: dict[str, Any] = {
         "database": "embedded" if settings.embedded else "external",
         "url": engine.url.render_as_string(hide_password=True),
         "data_dir": str(settings.data_dir),
         "server_version": server,
-        "postgis_version": postgis,
+        "postgis_version": postgis,  # None: not enabled yet (`db upgrade` enables it)
         "schema_revision": st.current,
         "schema_head": st.head,
         "schema_up_to_date": st.up_to_date,
     }
     if settings.embedded:
         cluster = cluster_for(settings).status()
-        report.update(pid=cluster.pid, socket_dir=str(cluster.socket_dir), cluster=str(cluster.root))
+        report.update(
+            pid=cluster.pid, socket_dir=str(cluster.socket_dir), cluster=str(cluster.root)
+        )
     if as_json:
         typer.echo(json.dumps(report))
         return
@@ -162,4 +166,3 @@ def check(ctx: typer.Context) -> None:
     if problems:
         raise SchemaError("; ".join(problems))
     out.print(f"schema OK at {schema.state(engine).describe()}")
-

@@ -70,9 +70,7 @@ def upgrade() -> None:
             comment="position in the collection's SRID (set by trigger)",
         ),
         sa.Column("created_at", sa.DateTime(), server_default=sa.func.now(), nullable=False),
-        sa.CheckConstraint(
-            "status IN ('registered', 'ready', 'failed')", name="ck_images_status"
-        ),
+        sa.CheckConstraint("status IN ('registered', 'ready', 'failed')", name="ck_images_status"),
         sa.ForeignKeyConstraint(
             ["collection_id"],
             ["collections.id"],

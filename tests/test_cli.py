@@ -1,0 +1,176 @@
+"""The `geolocate` command line: help texts, the db commands, and one-line errors."""
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import psycopg
+import pytest
+import typer
+from sqlalchemy import Engine, text
+from sqlalchemy.engine import URL
+from typer.testing import CliRunner
+
+from geolocate.cli import app
+
+runner = CliRunner()
+
+
+def command_paths() -> Iterator[list[str]]:
+    def walk(
+        command: typer.core.TyperGroup | typer.core.TyperCommand, path: list[str]
+    ) -> Iterator[list[str]]:
+        yield path
+        for name, sub in getattr(command, "commands", {}).items():
+            yield from walk(sub, [*path, name])
+
+    yield from walk(typer.main.get_command(app), [])
+
+
+def run(*args: str) -> "typer.testing.Result":
+    return runner.invoke(app, list(args))
+
+
+def url_arg(url: URL) -> str:
+    return url.render_as_string(hide_password=False)
+
+
+@pytest.mark.parametrize("path", list(command_paths()), ids=lambda p: " ".join(p) or "geolocate")
+def test_every_command_has_help_with_an_example(path: list[str]) -> None:
+    result = run(*path, "--help")
+    assert result.exit_code == 0, result.output
+    assert "Usage:" in result.output
+    assert "example" in result.output.lower() or "geolocate db status" in result.output
+
+
+def test_root_help_lists_each_group_with_an_example() -> None:
+    result = run("--help")
+    for group in typer.main.get_command(app).commands:  # type: ignore[attr-defined]
+        assert f"geolocate {group} " in result.output
+
+
+def test_status_on_an_empty_data_dir_brings_up_the_embedded_postgis(data_dir: Path) -> None:
+    result = run("--data-dir", str(data_dir), "db", "status", "--json")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["database"] == "embedded"
+    assert report["schema_revision"] == report["schema_head"]
+    assert report["schema_up_to_date"] is True
+    assert report["postgis_version"].startswith("3.")
+    assert report["socket_dir"] == str(data_dir / "pg" / "run")
+
+    url = run("--data-dir", str(data_dir), "db", "url").stdout.strip()
+    with psycopg.connect(url) as conn:  # the printed URL works as a libpq URL
+        assert conn.execute("SELECT count(*) FROM collections").fetchone() == (0,)
+
+    assert "stopped" in run("--data-dir", str(data_dir), "db", "stop").output
+    assert "was not running" in run("--data-dir", str(data_dir), "db", "stop").output
+    assert "started" in run("--data-dir", str(data_dir), "db", "start").output
+    assert "already running" in run("--data-dir", str(data_dir), "db", "start").output
+
+
+def test_the_data_dir_comes_from_the_environment(
+    data_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("GEOLOCATE_DATA_DIR", str(data_dir))
+    result = run("db", "start")
+    assert result.exit_code == 0, result.output
+    assert str(data_dir / "pg" / "run") in result.output
+
+
+def test_migration_commands_on_an_external_database(empty_db_url: URL) -> None:
+    db = ["--database-url", url_arg(empty_db_url), "db"]
+    assert "empty" in run(*db, "current").output
+    check = run(*db, "check")
+    assert check.exit_code == 1 and "geolocate db upgrade" in check.output
+    assert run(*db, "upgrade").exit_code == 0
+    assert "(head)" in run(*db, "current").output
+    ok = run(*db, "check")
+    assert ok.exit_code == 0 and "schema OK" in ok.output
+    assert run(*db, "downgrade", "base").exit_code == 0
+    assert "empty" in run(*db, "current").output
+
+
+def test_status_reports_an_external_database_that_is_behind(empty_db_url: URL) -> None:
+    result = run("--database-url", url_arg(empty_db_url), "db", "status")
+    assert result.exit_code == 0, result.output
+    assert "external" in result.output
+    assert "run `geolocate db upgrade`" in result.output
+
+
+def test_unknown_schema_revision_suggests_upgrade(db_url: URL, engine: Engine) -> None:
+    with engine.begin() as conn:
+        conn.execute(text("UPDATE alembic_version SET version_num = 'f00dfeed'"))
+    result = run("--database-url", url_arg(db_url), "db", "upgrade")
+    assert result.exit_code == 1
+    assert "f00dfeed" in result.output and "unknown to this geolocate" in result.output
+    assert "geolocate db upgrade" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_embedded_commands_refuse_when_a_url_is_configured(db_url: URL) -> None:
+    result = run("--database-url", url_arg(db_url), "db", "start")
+    assert result.exit_code == 2
+    assert "GEOLOCATE_DATABASE_URL" in result.output
+
+
+# -- errors through the real console script: one line on stderr, non-zero exit, no traceback
+
+
+def geolocate(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    script = Path(sys.executable).with_name("geolocate")
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("GEOLOCATE_")}
+    return subprocess.run(
+        [str(script), *args],
+        capture_output=True,
+        text=True,
+        env={**clean, **(env or {})},
+        timeout=120,
+    )
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess[str], *fragments: str) -> None:
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    for fragment in fragments:
+        assert fragment.lower() in lines[0].lower(), lines[0]
+
+
+def test_unreachable_database_url_names_host_and_port() -> None:
+    result = geolocate(
+        "--database-url", "postgresql://someone:s3cret@127.0.0.1:9/db", "db", "current"
+    )
+    assert_one_line_error(result, "127.0.0.1:9", "connection refused", "GEOLOCATE_DATABASE_URL")
+    assert "s3cret" not in result.stderr
+
+
+def test_unresolvable_database_host_is_one_line() -> None:
+    result = geolocate("--database-url", "postgresql://u@no-such-host.invalid/db", "db", "status")
+    assert_one_line_error(result, "no-such-host.invalid:5432")
+
+
+def test_non_postgres_url_is_refused() -> None:
+    result = geolocate("--database-url", "mysql://u@localhost/db", "db", "current")
+    assert_one_line_error(result, "PostgreSQL URL")
+    assert result.returncode == 2
+
+
+def test_missing_postgresql_names_the_install_command(tmp_path: Path) -> None:
+    result = geolocate(
+        "db",
+        "status",
+        env={"GEOLOCATE_PG_BINDIR": str(tmp_path), "GEOLOCATE_DATA_DIR": str(tmp_path / "d")},
+    )
+    assert_one_line_error(result, "apt-get install postgresql", str(tmp_path))
+
+
+def test_unwritable_data_dir_is_named(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    result = geolocate("--data-dir", str(blocker / "sub"), "db", "status")
+    assert_one_line_error(result, str(blocker / "sub"), "not writable")
