@@ -36,11 +36,11 @@ def main() -> None:
         settings = Settings(data_dir=root)
         cluster = EmbeddedCluster(root)
         try:
-            results["cold"].append(timed(lambda: open_catalogue(settings).dispose()))
+            results["cold"].append(timed(lambda s=settings: open_catalogue(s).dispose()))
             cluster.stop()
             results["warm"].append(timed(cluster.start))
             results["running"].append(timed(cluster.start))
-            results["catalogue"].append(timed(lambda: open_catalogue(settings).dispose()))
+            results["catalogue"].append(timed(lambda s=settings: open_catalogue(s).dispose()))
         finally:
             cluster.stop()
             shutil.rmtree(root, ignore_errors=True)
@@ -52,7 +52,8 @@ def main() -> None:
     }
     for key, label in labels.items():
         xs = results[key]
-        print(f"{label:45} median {statistics.median(xs):6.3f} s  (min {min(xs):.3f}, max {max(xs):.3f})")
+        median = statistics.median(xs)
+        print(f"{label:45} median {median:6.3f} s  (min {min(xs):.3f}, max {max(xs):.3f})")
 
 
 if __name__ == "__main__":
