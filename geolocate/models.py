@@ -9,6 +9,7 @@ from datetime import datetime
 
 from geoalchemy2 import Geometry, WKBElement
 from sqlalchemy import (
+    BigInteger,
     CheckConstraint,
     ForeignKey,
     Identity,
@@ -76,6 +77,13 @@ class Image(Base):
     heading_deg: Mapped[float | None]
     altitude_m: Mapped[float | None]
     status: Mapped[str] = mapped_column(String(16), server_default="registered")
+    n_features: Mapped[int | None] = mapped_column(comment="SIFT features stored; NULL: none yet")
+    shard_id: Mapped[int | None] = mapped_column(
+        ForeignKey("feature_shards.id", ondelete="RESTRICT"), index=True
+    )
+    shard_offset: Mapped[int | None] = mapped_column(
+        BigInteger, comment="first row of this image's features in its shard"
+    )
     geom_wgs84: Mapped[WKBElement] = mapped_column(
         Geometry("POINT", srid=4326, spatial_index=False)
     )
@@ -84,6 +92,36 @@ class Image(Base):
         comment="position in the collection's SRID (set by trigger)",
     )
     created_at: Mapped[datetime] = mapped_column(server_default=func.now())
+
+
+class FeatureShard(Base):
+    """An immutable file of features (descriptors + keypoints) for a batch of images."""
+
+    __tablename__ = "feature_shards"
+
+    id: Mapped[int] = mapped_column(Identity(), primary_key=True)
+    collection_id: Mapped[int] = mapped_column(
+        ForeignKey("collections.id", ondelete="CASCADE"), index=True
+    )
+    path: Mapped[str] = mapped_column(Text, unique=True, comment="relative to the data folder")
+    n_features: Mapped[int] = mapped_column(BigInteger)
+    n_bytes: Mapped[int] = mapped_column(BigInteger)
+    sha256: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(server_default=func.now())
+
+
+class IngestFailure(Base):
+    """A file that could not be ingested, with the reason; cleared when it later succeeds."""
+
+    __tablename__ = "ingest_failures"
+    __table_args__ = (UniqueConstraint("collection_id", "path"),)
+
+    id: Mapped[int] = mapped_column(Identity(), primary_key=True)
+    collection_id: Mapped[int] = mapped_column(ForeignKey("collections.id", ondelete="CASCADE"))
+    path: Mapped[str] = mapped_column(Text)
+    reason: Mapped[str] = mapped_column(String(32), comment="short code, e.g. truncated, no-gps")
+    detail: Mapped[str] = mapped_column(Text)
+    failed_at: Mapped[datetime] = mapped_column(server_default=func.now())
 
 
 class SchemaSqlFile(Base):
