@@ -40,3 +40,19 @@ class DatabaseUnreachable(GeolocateError):
 
 class SchemaError(GeolocateError):
     """The catalogue schema is missing, behind, ahead of, or drifted from this version."""
+
+
+class RejectedItem(GeolocateError):
+    """One input item (a photo, a manifest row) that a batch job skips and reports.
+
+    ``reason`` is a short stable code stored in ``ingest_failures`` and counted in summaries
+    (e.g. ``truncated``, ``no-gps``); the message says what is wrong with which file.
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+    def __reduce__(self) -> tuple[type["RejectedItem"], tuple[str, str]]:
+        # Crosses process-pool boundaries intact.
+        return (type(self), (self.reason, str(self)))

@@ -57,6 +57,7 @@ class Image(Base):
     __tablename__ = "images"
     __table_args__ = (
         UniqueConstraint("collection_id", "content_hash"),
+        UniqueConstraint("collection_id", "source_path"),
         CheckConstraint(
             "status IN (" + ", ".join(f"'{s}'" for s in IMAGE_STATUSES) + ")", name="status"
         ),

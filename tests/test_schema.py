@@ -100,6 +100,15 @@ def test_content_hash_is_unique_per_collection(engine: Engine) -> None:
         add_image(conn, a, "copy-of-x.jpg", *LUND, digest)
 
 
+def test_source_path_is_unique_per_collection(engine: Engine) -> None:
+    with engine.begin() as conn:
+        col = add_collection(conn, "a", 32633)
+        add_image(conn, col, "same.jpg", *LUND)
+    with pytest.raises(IntegrityError, match="uq_images_collection_id_source_path"):
+        with engine.begin() as conn:
+            add_image(conn, col, "same.jpg", *LUND)
+
+
 def test_collection_stats_view_counts_by_status(engine: Engine) -> None:
     with engine.begin() as conn:
         col = add_collection(conn, "lund", 32633)

@@ -30,9 +30,13 @@ app = typer.Typer(
     name="geolocate",
     help="Tell where a photo was taken by matching it against geotagged photos.\n\n"
     "Command groups, one example each:\n\n"
-    "  geolocate db status        bring up the catalogue and show its schema revision",
+    "\b\n"
+    "  geolocate db status                 bring up the catalogue, show its schema\n"
+    "  geolocate ingest PHOTOS -c lund     photos with GPS into the catalogue\n"
+    "  geolocate features extract -c lund  features for images registered without",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
+    pretty_exceptions_short=True,
     rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -80,9 +84,12 @@ def settings_of(ctx: typer.Context) -> Settings:
     return settings
 
 
-from geolocate.cli import db as _db  # noqa: E402  (registers the group on app)
+from geolocate.cli import db as _db  # noqa: E402
+from geolocate.cli import ingest as _ingest  # noqa: E402
 
 app.add_typer(_db.app, name="db")
+app.command("ingest")(_ingest.ingest)
+app.add_typer(_ingest.features_app, name="features")
 
 
 def main() -> None:

@@ -64,6 +64,10 @@ def upgrade() -> None:
         ondelete="RESTRICT",
     )
     op.create_index("ix_images_shard_id", "images", ["shard_id"])
+    # A path is registered once per collection, even before its content (hash) is known.
+    op.create_unique_constraint(
+        "uq_images_collection_id_source_path", "images", ["collection_id", "source_path"]
+    )
     op.create_table(
         "ingest_failures",
         sa.Column("id", sa.Integer(), sa.Identity(), nullable=False),
@@ -87,6 +91,7 @@ def upgrade() -> None:
 
 def downgrade() -> None:
     op.drop_table("ingest_failures")
+    op.drop_constraint("uq_images_collection_id_source_path", "images", type_="unique")
     op.drop_index("ix_images_shard_id", table_name="images")
     op.drop_constraint("fk_images_shard_id_feature_shards", "images", type_="foreignkey")
     op.drop_column("images", "shard_offset")

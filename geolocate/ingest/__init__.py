@@ -1,0 +1,1 @@
+"""Ingest: geotagged photos into the catalogue and the feature store."""

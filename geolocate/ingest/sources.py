@@ -1,0 +1,128 @@
+"""What to ingest: photos found in folders, or rows of a manifest CSV.
+
+A manifest is ``path,lat,lon[,heading,alt_m,...]`` with a header; paths are relative to the
+manifest's folder. A path that leads outside that folder (``..``, absolute, a symlinked
+folder) is refused unless ``allow_outside`` is set, so a manifest from elsewhere cannot make
+the tool read arbitrary files.
+"""
+
+import csv
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from geolocate.errors import ConfigError, RejectedItem
+from geolocate.ingest.exif import check_position
+
+IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"})
+REQUIRED_COLUMNS = ("path", "lat", "lon")
+
+
+@dataclass(frozen=True)
+class Item:
+    """One photo to ingest; lat/lon set when a manifest gives them (they win over EXIF)."""
+
+    path: Path
+    lat: float | None = None
+    lon: float | None = None
+    heading_deg: float | None = None
+    alt_m: float | None = None
+
+
+@dataclass(frozen=True)
+class BadRow:
+    """A manifest row or path that cannot become an item."""
+
+    path: str
+    error: RejectedItem
+
+
+def scan(sources: list[Path], *, allow_outside: bool = False) -> Iterator[Item | BadRow]:
+    """Items of every source, in a deterministic order, each absolute path once."""
+    seen: set[Path] = set()
+    for source in sources:
+        if source.is_dir():
+            produced: Iterator[Item | BadRow] = _folder(source)
+        elif source.is_file() and source.suffix.lower() == ".csv":
+            produced = _manifest(source, allow_outside)
+        elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
+            produced = iter([Item(path=source.resolve())])
+        else:
+            raise ConfigError(
+                f"{source}: not a folder, a photo or a manifest .csv — give folders of "
+                "geotagged photos or a CSV with columns path,lat,lon"
+            )
+        for entry in produced:
+            if isinstance(entry, Item):
+                if entry.path in seen:
+                    continue
+                seen.add(entry.path)
+            yield entry
+
+
+def _folder(root: Path) -> Iterator[Item]:
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames.sort()
+        for name in sorted(filenames):
+            if Path(name).suffix.lower() in IMAGE_SUFFIXES:
+                yield Item(path=(Path(dirpath) / name).resolve())
+
+
+def _number(row: dict[str, str], column: str, line: int, manifest: Path) -> float | None:
+    raw = (row.get(column) or "").strip()
+    if raw == "":
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        raise RejectedItem(
+            "manifest", f"{manifest}:{line}: {column} {raw!r} is not a number"
+        ) from None
+    if not math.isfinite(value):
+        raise RejectedItem("manifest", f"{manifest}:{line}: {column} {raw!r} is not finite")
+    return value
+
+
+def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
+    base = manifest.parent.resolve()
+    with open(manifest, newline="", encoding="utf-8-sig") as handle:
+        reader = csv.DictReader(handle)
+        header = [c.strip() for c in reader.fieldnames or []]
+        missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing:
+            raise ConfigError(
+                f"{manifest}: header lacks column(s) {', '.join(missing)}: "
+                "expected path,lat,lon[,heading,alt_m]"
+            )
+        reader.fieldnames = header
+        for row in reader:
+            line = reader.line_num
+            name = (row.get("path") or "").strip()
+            try:
+                if None in row.values() or not name:
+                    raise RejectedItem(
+                        "manifest", f"{manifest}:{line}: row has fewer columns than the header"
+                    )
+                lat = _number(row, "lat", line, manifest)
+                lon = _number(row, "lon", line, manifest)
+                if lat is None or lon is None:
+                    raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
+                check_position(lat, lon, f"{manifest}:{line}")
+                path = (base / name).resolve()
+                if not allow_outside and not path.is_relative_to(base):
+                    raise RejectedItem(
+                        "outside-manifest",
+                        f"{manifest}:{line}: {name} leads outside the manifest's folder "
+                        "(pass --allow-outside to accept such paths)",
+                    )
+                yield Item(
+                    path=path,
+                    lat=lat,
+                    lon=lon,
+                    heading_deg=_number(row, "heading", line, manifest),
+                    alt_m=_number(row, "alt_m", line, manifest),
+                )
+            except RejectedItem as exc:
+                yield BadRow(path=name or f"{manifest}:{line}", error=exc)

@@ -1,0 +1,102 @@
+"""Per-file work, run in pool processes: hash and read the position, then extract features.
+
+Two steps so that files already in the catalogue (same content hash) cost a hash, not SIFT.
+Functions here are top level and take/return plain data, so they cross process boundaries.
+"""
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from geolocate.errors import RejectedItem
+from geolocate.features.image import DEFAULT_MAX_PIXELS, load_gray, open_image
+from geolocate.features.sift import extract
+from geolocate.ingest.exif import Position, gps_position
+from geolocate.ingest.sources import Item
+
+
+@dataclass(frozen=True)
+class Scanned:
+    """A readable photo with its content hash and position."""
+
+    path: Path
+    sha256: bytes | None  # None: positions-only row whose file is not there (yet)
+    position: Position
+    width: int | None
+    height: int | None
+
+
+@dataclass(frozen=True)
+class Extracted:
+    scanned: Scanned
+    features: np.ndarray  # FEATURE_DTYPE
+
+
+@dataclass(frozen=True)
+class Failed:
+    path: Path
+    error: RejectedItem
+
+
+@dataclass(frozen=True)
+class ExtractOptions:
+    max_side: int
+    max_features: int
+    max_pixels: int = DEFAULT_MAX_PIXELS
+
+
+def init_worker() -> None:
+    cv2.setNumThreads(1)  # parallelism comes from processes; threads would oversubscribe
+
+
+def file_sha256(path: Path) -> bytes:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.digest()
+
+
+def scan_item(
+    item: Item, max_pixels: int = DEFAULT_MAX_PIXELS, need_file: bool = True
+) -> Scanned | Failed:
+    """Hash the file and read its size and (unless the manifest gave one) GPS position."""
+    path = item.path
+    manifest_position = (
+        Position(lat=item.lat, lon=item.lon, alt_m=item.alt_m, heading_deg=item.heading_deg)
+        if item.lat is not None and item.lon is not None
+        else None
+    )
+    try:
+        if not path.exists() and not path.is_symlink():
+            if manifest_position is not None and not need_file:
+                return Scanned(path, None, manifest_position, None, None)
+            raise RejectedItem("missing", f"{path}: file not found")
+        try:
+            digest = file_sha256(path)
+        except OSError as exc:
+            raise RejectedItem(
+                "unreadable", f"{path}: cannot read ({exc.strerror or exc})"
+            ) from None
+        with open_image(path, max_pixels) as img:
+            swapped = img.getexif().get(0x0112, 1) in (5, 6, 7, 8)
+            width, height = (img.height, img.width) if swapped else (img.width, img.height)
+            position = manifest_position or gps_position(img, path)
+        return Scanned(path, digest, position, width, height)
+    except RejectedItem as exc:
+        return Failed(path, exc)
+
+
+def extract_item(scanned: Scanned, options: ExtractOptions) -> Extracted | Failed:
+    """Decode completely and extract SIFT; RejectedItem reasons become Failed."""
+    try:
+        loaded = load_gray(scanned.path, options.max_side, options.max_pixels)
+        features = extract(loaded.gray, options.max_features)
+        if len(features) == 0:
+            raise RejectedItem("no-features", f"{scanned.path}: SIFT finds no features in it")
+        return Extracted(scanned, features)
+    except RejectedItem as exc:
+        return Failed(scanned.path, exc)
