@@ -104,9 +104,11 @@ def test_source_path_is_unique_per_collection(engine: Engine) -> None:
     with engine.begin() as conn:
         col = add_collection(conn, "a", 32633)
         add_image(conn, col, "same.jpg", *LUND)
-    with pytest.raises(IntegrityError, match="uq_images_collection_id_source_path"):
-        with engine.begin() as conn:
-            add_image(conn, col, "same.jpg", *LUND)
+    with (
+        pytest.raises(IntegrityError, match="uq_images_collection_id_source_path"),
+        engine.begin() as conn,
+    ):
+        add_image(conn, col, "same.jpg", *LUND)
 
 
 def test_collection_stats_view_counts_by_status(engine: Engine) -> None:

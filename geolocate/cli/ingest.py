@@ -168,7 +168,7 @@ def _finish(summary: IngestSummary, as_json: bool) -> None:
         out.print(table)
         for path, other in summary.duplicates[:20]:
             out.print(f"duplicate: {path} = {other}")
-        for path, error in summary.failures[:20]:
+        for _path, error in summary.failures[:20]:
             err.print(f"failed ({error.reason}): {error}")
         if len(summary.failures) > 20:
             err.print(f"... and {len(summary.failures) - 20} more: geolocate ingest --report")

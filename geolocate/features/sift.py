@@ -29,7 +29,7 @@ def extract(gray: np.ndarray, max_features: int = DEFAULT_MAX_FEATURES) -> np.nd
         return out
     if not (
         np.array_equal(descriptors, np.rint(descriptors))
-        and 0 <= descriptors.min()
+        and descriptors.min() >= 0
         and descriptors.max() <= 255
     ):
         raise GeolocateError(

@@ -93,16 +93,21 @@ def open_shard(data_dir: Path, rel_path: str, sha256: str | None = None) -> np.n
     return array
 
 
-def remove_orphans(data_dir: Path, collection_id: int, referenced: set[str]) -> int:
-    """Delete old shard files (and temporaries) that no catalogue row points to."""
+def remove_orphans(
+    data_dir: Path, collection_id: int, referenced: set[str], min_age_s: float = ORPHAN_AGE_S
+) -> int:
+    """Delete shard files (and temporaries) older than ``min_age_s`` that no row points to.
+
+    Only a writer that knows no other writer is active may pass ``min_age_s=0``.
+    """
     folder = shard_folder(data_dir, collection_id)
     if not folder.is_dir():
         return 0
-    cutoff = time.time() - ORPHAN_AGE_S
+    cutoff = time.time() - min_age_s
     removed = 0
     for path in folder.iterdir():
         rel = str(path.relative_to(data_dir))
-        if rel in referenced or path.stat().st_mtime > cutoff:
+        if rel in referenced or path.stat().st_mtime >= cutoff:
             continue
         if path.suffix == ".npy" or path.name.endswith(".npy.tmp"):
             path.unlink(missing_ok=True)

@@ -10,6 +10,7 @@ import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -32,7 +33,7 @@ from sqlalchemy import Engine, text
 from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
-from geolocate.features.store import remove_orphans, write_shard
+from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
 from geolocate.ingest import catalogue
 from geolocate.ingest.sources import BadRow, Item, scan
 from geolocate.ingest.worker import (
@@ -49,6 +50,7 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
+ADVISORY_LOCK_CLASS = 0x67656F  # 'geo': first key of pg_advisory_lock(class, collection)
 
 
 @dataclass(frozen=True)
@@ -181,13 +183,6 @@ def _extract(
         known = catalogue.existing_hashes(
             conn, collection_id, [s.sha256 for s in scanned if s.sha256]
         )
-        referenced = set(
-            conn.execute(
-                text("SELECT path FROM feature_shards WHERE collection_id = :c"),
-                {"c": collection_id},
-            ).scalars()
-        )
-    remove_orphans(data_dir, collection_id, referenced)
     todo = []
     for s in scanned:
         other = known.get(s.sha256) if s.sha256 else None
@@ -209,22 +204,47 @@ def _extract(
             unique.append(s)
 
     task = progress.add_task("extracting features", total=len(unique))
+    extract_options = ExtractOptions(options.max_side, options.max_features, options.max_pixels)
     batch: list[Extracted] = []
-    for result in pool.map(
-        extract_item,
-        unique,
-        ExtractOptions(options.max_side, options.max_features, options.max_pixels),
-    ):
-        progress.advance(task)
-        if isinstance(result, Failed):
-            summary.failures.append((str(result.path), result.error))
-            continue
-        batch.append(result)
-        if len(batch) >= options.batch_size:
+    with _shard_writer(engine, data_dir, collection_id):
+        for result in pool.map(extract_item, unique, extract_options):
+            progress.advance(task)
+            if isinstance(result, Failed):
+                summary.failures.append((str(result.path), result.error))
+                continue
+            batch.append(result)
+            if len(batch) >= options.batch_size:
+                _commit(engine, data_dir, collection_id, batch, summary)
+                batch = []
+        if batch:
             _commit(engine, data_dir, collection_id, batch, summary)
-            batch = []
-    if batch:
-        _commit(engine, data_dir, collection_id, batch, summary)
+
+
+@contextmanager
+def _shard_writer(engine: Engine, data_dir: Path, collection_id: int) -> Iterator[None]:
+    """Hold a shared advisory lock on the collection's shards while writing them.
+
+    A writer that finds itself alone (the exclusive lock is free) first deletes every shard
+    no row points to: what a killed run left between its rename and its commit. With
+    other writers active only old orphans go (a young one may be about to commit).
+    """
+    key = {"k": ADVISORY_LOCK_CLASS, "c": collection_id}
+    with engine.connect() as raw:
+        conn = raw.execution_options(isolation_level="AUTOCOMMIT")
+        alone = conn.execute(text("SELECT pg_try_advisory_lock(:k, :c)"), key).scalar_one()
+        referenced = set(
+            conn.execute(
+                text("SELECT path FROM feature_shards WHERE collection_id = :c"), key
+            ).scalars()
+        )
+        remove_orphans(data_dir, collection_id, referenced, 0 if alone else ORPHAN_AGE_S)
+        conn.execute(text("SELECT pg_advisory_lock_shared(:k, :c)"), key)
+        if alone:
+            conn.execute(text("SELECT pg_advisory_unlock(:k, :c)"), key)
+        try:
+            yield
+        finally:
+            conn.execute(text("SELECT pg_advisory_unlock_shared(:k, :c)"), key)
 
 
 def _commit(
@@ -248,7 +268,7 @@ def _commit(
 
 
 class _Pool:
-    """Ordered, bounded parallel map over a process pool (inline when workers == 1)."""
+    """Bounded parallel map over a process pool (inline when workers == 1)."""
 
     def __init__(self, workers: int) -> None:
         self.workers = workers

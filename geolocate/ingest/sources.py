@@ -63,11 +63,12 @@ def scan(sources: list[Path], *, allow_outside: bool = False) -> Iterator[Item |
 
 
 def _folder(root: Path) -> Iterator[Item]:
-    for dirpath, dirnames, filenames in os.walk(root):
+    # The folder is resolved, the files are not: a broken link is reported by its own name.
+    for dirpath, dirnames, filenames in os.walk(root.resolve()):
         dirnames.sort()
         for name in sorted(filenames):
             if Path(name).suffix.lower() in IMAGE_SUFFIXES:
-                yield Item(path=(Path(dirpath) / name).resolve())
+                yield Item(path=Path(dirpath) / name)
 
 
 def _number(row: dict[str, str], column: str, line: int, manifest: Path) -> float | None:
@@ -101,7 +102,7 @@ def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
             line = reader.line_num
             name = (row.get("path") or "").strip()
             try:
-                if None in row.values() or not name:
+                if any(row.get(c) is None for c in REQUIRED_COLUMNS) or not name:
                     raise RejectedItem(
                         "manifest", f"{manifest}:{line}: row has fewer columns than the header"
                     )
