@@ -10,7 +10,6 @@ import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -28,14 +27,14 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 from rich.text import Text
-from sqlalchemy import Engine, text
+from sqlalchemy import Connection, Engine, text
 
 from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
 from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
 from geolocate.ingest import catalogue
-from geolocate.ingest.sources import BadRow, Item, scan
+from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, scan
 from geolocate.ingest.worker import (
     Extracted,
     ExtractOptions,
@@ -50,6 +49,8 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
+EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
+POSITIONS_CHUNK = 100_000  # manifest rows per staging COPY and transaction
 ADVISORY_LOCK_CLASS = 0x67656F  # 'geo': first key of pg_advisory_lock(class, collection)
 
 
@@ -103,14 +104,8 @@ def ingest(
     engine: Engine, data_dir: Path, sources: list[Path], options: IngestOptions
 ) -> IngestSummary:
     """Ingest photos from folders and manifests into ``options.collection``."""
-    items: list[Item] = []
-    summary = IngestSummary(options.collection)
-    for entry in scan(sources, allow_outside=options.allow_outside):
-        if isinstance(entry, BadRow):
-            summary.failures.append((entry.path, entry.error))
-        else:
-            items.append(entry)
-    return _run(engine, data_dir, items, options, summary)
+    entries = scan(sources, allow_outside=options.allow_outside)
+    return _run(engine, data_dir, entries, count_entries(sources), options)
 
 
 def extract_pending(engine: Engine, data_dir: Path, options: IngestOptions) -> IngestSummary:
@@ -118,55 +113,137 @@ def extract_pending(engine: Engine, data_dir: Path, options: IngestOptions) -> I
     with engine.connect() as conn:
         col = catalogue.require_collection(conn, options.collection)
         items = catalogue.pending_items(conn, col.id)
-    return _run(engine, data_dir, items, options, IngestSummary(options.collection))
+    return _run(engine, data_dir, items, len(items), options)
 
 
 def _run(
     engine: Engine,
     data_dir: Path,
-    items: list[Item],
+    entries: Iterable[Item | BadRow],
+    total: int,
     options: IngestOptions,
-    summary: IngestSummary,
 ) -> IngestSummary:
+    """Stream the entries in chunks: scan, create the collection on first sight, store."""
+    summary = IngestSummary(options.collection)
     workers = options.workers or os.cpu_count() or 1
-    with _Pool(workers) as pool, _progress(options.progress) as progress:
-        scanning = progress.add_task("reading positions", total=len(items))
-        scanned: list[Scanned] = []
-        for result in pool.map(scan_item, items, options.max_pixels, not options.positions_only):
-            progress.advance(scanning)
-            if isinstance(result, Failed):
-                summary.failures.append((str(result.path), result.error))
-            else:
-                scanned.append(result)
-
-        with engine.begin() as conn:
-            col = catalogue.get_or_create_collection(
-                conn,
-                options.collection,
-                options.srid,
-                [(s.position.lon, s.position.lat) for s in scanned],
+    chunk_size = POSITIONS_CHUNK if options.positions_only else EXTRACT_CHUNK
+    col: catalogue.Collection | None = None
+    with (
+        _Pool(workers) as pool,
+        _progress(options.progress) as progress,
+        _ShardWriter(engine, data_dir) as writer,
+    ):
+        task = progress.add_task(
+            "registering" if options.positions_only else "ingesting", total=total
+        )
+        for chunk in _chunks(entries, chunk_size):
+            failures: list[tuple[str, RejectedItem]] = []
+            items = []
+            for entry in chunk:
+                if isinstance(entry, BadRow):
+                    failures.append((entry.path, entry.error))
+                else:
+                    items.append(entry)
+            scanned = []
+            # Positions only: mostly a stat per row, cheaper inline than through a pool.
+            results = (
+                (scan_item(item, options.max_pixels, False) for item in items)
+                if options.positions_only
+                else pool.map(scan_item, items, options.max_pixels, True)
             )
-        if options.positions_only:
-            _register(engine, col.id, scanned, summary, options.batch_size)
-        else:
-            _extract(engine, data_dir, col.id, scanned, options, summary, pool, progress)
-
-    with engine.begin() as conn:
-        catalogue.record_failures(conn, col.id, summary.failures)
+            for result in results:
+                if isinstance(result, Failed):
+                    failures.append((str(result.path), result.error))
+                else:
+                    scanned.append(result)
+            progress.advance(task, len(chunk) - len(scanned))
+            if col is None and scanned:
+                with engine.begin() as conn:
+                    col = catalogue.get_or_create_collection(
+                        conn,
+                        options.collection,
+                        options.srid,
+                        [(s.position.lon, s.position.lat) for s in scanned],
+                    )
+            if col is not None:
+                if options.positions_only:
+                    _register(engine, col.id, scanned, summary)
+                    progress.advance(task, len(scanned))
+                else:
+                    writer.open(col.id)
+                    _extract(
+                        engine,
+                        data_dir,
+                        col.id,
+                        scanned,
+                        options,
+                        summary,
+                        pool,
+                        lambda n: progress.advance(task, n),
+                        failures,
+                    )
+            summary.failures += failures
+            _store_failures(engine, col, options.collection, failures)
     return summary
 
 
-def _register(
-    engine: Engine, collection_id: int, scanned: list[Scanned], summary: IngestSummary, batch: int
+def _store_failures(
+    engine: Engine,
+    col: "catalogue.Collection | None",
+    name: str,
+    failures: list[tuple[str, RejectedItem]],
 ) -> None:
-    for start in range(0, len(scanned), max(batch, 10_000)):
-        with engine.begin() as conn:
-            outcome = catalogue.register_positions(
-                conn, collection_id, scanned[start : start + max(batch, 10_000)]
+    """Keep failures in the catalogue, where `ingest --report` finds them."""
+    if not failures:
+        return
+    with engine.begin() as conn:
+        found = col or catalogue.find_collection(conn, name)
+        if found is not None:  # a collection whose every photo failed is never created
+            catalogue.record_failures(conn, found.id, failures)
+
+
+def _chunks(entries: Iterable[T], size: int) -> Iterator[list[T]]:
+    chunk: list[T] = []
+    for entry in entries:
+        chunk.append(entry)
+        if len(chunk) >= size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+def count_entries(sources: list[Path]) -> int:
+    """How many photos or manifest rows the sources hold (for the progress bar's ETA)."""
+    total = 0
+    for source in sources:
+        if source.is_dir():
+            total += sum(
+                1
+                for _, _, files in os.walk(source)
+                for name in files
+                if Path(name).suffix.lower() in IMAGE_SUFFIXES
             )
-        summary.ingested += len(outcome.stored)
-        summary.present += len(outcome.present)
-        summary.duplicates += outcome.duplicates
+        elif source.is_file() and source.suffix.lower() == ".csv":
+            with open(source, "rb") as handle:
+                total += max(
+                    0,
+                    sum(block.count(b"\n") for block in iter(lambda: handle.read(1 << 20), b""))
+                    - 1,
+                )
+        else:
+            total += 1
+    return total
+
+
+def _register(
+    engine: Engine, collection_id: int, scanned: list[Scanned], summary: IngestSummary
+) -> None:
+    with engine.begin() as conn:
+        outcome = catalogue.register_positions(conn, collection_id, scanned)
+    summary.ingested += len(outcome.stored)
+    summary.present += len(outcome.present)
+    summary.duplicates += outcome.duplicates
 
 
 def _extract(
@@ -177,74 +254,80 @@ def _extract(
     options: IngestOptions,
     summary: IngestSummary,
     pool: "_Pool",
-    progress: Progress,
+    advance: Callable[[int], object],
+    failures: list[tuple[str, RejectedItem]],
 ) -> None:
     with engine.begin() as conn:
         known = catalogue.existing_hashes(
             conn, collection_id, [s.sha256 for s in scanned if s.sha256]
         )
-    todo = []
-    for s in scanned:
-        other = known.get(s.sha256) if s.sha256 else None
-        if other is None:
-            todo.append(s)
-        elif other == str(s.path):
-            summary.present += 1
-        else:
-            summary.duplicates.append((str(s.path), other))
-    # The same content twice in this run: extract it once, report the other as a duplicate.
+    unique: list[Scanned] = []
     first_of: dict[bytes, str] = {}
-    unique = []
-    for s in todo:
-        assert s.sha256 is not None
-        if s.sha256 in first_of:
-            summary.duplicates.append((str(s.path), first_of[s.sha256]))
-        else:
+    for s in scanned:
+        assert s.sha256 is not None  # scan_item(need_file=True) always hashes
+        other = known.get(s.sha256) or first_of.get(s.sha256)
+        if other is None:
             first_of[s.sha256] = str(s.path)
             unique.append(s)
+        elif other == str(s.path):
+            summary.present += 1
+        else:  # the same content under another name, stored or earlier in this run
+            summary.duplicates.append((str(s.path), other))
+    advance(len(scanned) - len(unique))
 
-    task = progress.add_task("extracting features", total=len(unique))
     extract_options = ExtractOptions(options.max_side, options.max_features, options.max_pixels)
     batch: list[Extracted] = []
-    with _shard_writer(engine, data_dir, collection_id):
-        for result in pool.map(extract_item, unique, extract_options):
-            progress.advance(task)
-            if isinstance(result, Failed):
-                summary.failures.append((str(result.path), result.error))
-                continue
-            batch.append(result)
-            if len(batch) >= options.batch_size:
-                _commit(engine, data_dir, collection_id, batch, summary)
-                batch = []
-        if batch:
+    for result in pool.map(extract_item, unique, extract_options):
+        advance(1)
+        if isinstance(result, Failed):
+            failures.append((str(result.path), result.error))
+            continue
+        batch.append(result)
+        if len(batch) >= options.batch_size:
             _commit(engine, data_dir, collection_id, batch, summary)
+            batch = []
+    if batch:
+        _commit(engine, data_dir, collection_id, batch, summary)
 
 
-@contextmanager
-def _shard_writer(engine: Engine, data_dir: Path, collection_id: int) -> Iterator[None]:
-    """Hold a shared advisory lock on the collection's shards while writing them.
+class _ShardWriter:
+    """Holds a shared advisory lock on a collection's shards while this run writes them.
 
     A writer that finds itself alone (the exclusive lock is free) first deletes every shard
     no row points to: what a killed run left between its rename and its commit. With
     other writers active only old orphans go (a young one may be about to commit).
     """
-    key = {"k": ADVISORY_LOCK_CLASS, "c": collection_id}
-    with engine.connect() as raw:
-        conn = raw.execution_options(isolation_level="AUTOCOMMIT")
-        alone = conn.execute(text("SELECT pg_try_advisory_lock(:k, :c)"), key).scalar_one()
+
+    def __init__(self, engine: Engine, data_dir: Path) -> None:
+        self._engine = engine
+        self._data_dir = data_dir
+        self._conn: Connection | None = None
+        self._key: dict[str, int] = {}
+
+    def __enter__(self) -> "_ShardWriter":
+        return self
+
+    def open(self, collection_id: int) -> None:
+        if self._conn is not None:
+            return
+        self._key = {"k": ADVISORY_LOCK_CLASS, "c": collection_id}
+        conn = self._engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+        self._conn = conn
+        alone = conn.execute(text("SELECT pg_try_advisory_lock(:k, :c)"), self._key).scalar_one()
         referenced = set(
             conn.execute(
-                text("SELECT path FROM feature_shards WHERE collection_id = :c"), key
+                text("SELECT path FROM feature_shards WHERE collection_id = :c"), self._key
             ).scalars()
         )
-        remove_orphans(data_dir, collection_id, referenced, 0 if alone else ORPHAN_AGE_S)
-        conn.execute(text("SELECT pg_advisory_lock_shared(:k, :c)"), key)
+        remove_orphans(self._data_dir, collection_id, referenced, 0 if alone else ORPHAN_AGE_S)
+        conn.execute(text("SELECT pg_advisory_lock_shared(:k, :c)"), self._key)
         if alone:
-            conn.execute(text("SELECT pg_advisory_unlock(:k, :c)"), key)
-        try:
-            yield
-        finally:
-            conn.execute(text("SELECT pg_advisory_unlock_shared(:k, :c)"), key)
+            conn.execute(text("SELECT pg_advisory_unlock(:k, :c)"), self._key)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._conn is not None:
+            self._conn.execute(text("SELECT pg_advisory_unlock_shared(:k, :c)"), self._key)
+            self._conn.close()
 
 
 def _commit(

@@ -1,9 +1,9 @@
 """What to ingest: photos found in folders, or rows of a manifest CSV.
 
 A manifest is ``path,lat,lon[,heading,alt_m,...]`` with a header; paths are relative to the
-manifest's folder. A path that leads outside that folder (``..``, absolute, a symlinked
-folder) is refused unless ``allow_outside`` is set, so a manifest from elsewhere cannot make
-the tool read arbitrary files.
+manifest's folder. A path that leads outside that folder (``..``, absolute) is refused
+unless ``allow_outside`` is set, so a manifest from elsewhere cannot make the tool read
+arbitrary files.
 """
 
 import csv
@@ -40,26 +40,23 @@ class BadRow:
 
 
 def scan(sources: list[Path], *, allow_outside: bool = False) -> Iterator[Item | BadRow]:
-    """Items of every source, in a deterministic order, each absolute path once."""
-    seen: set[Path] = set()
+    """Items of every source, streamed in a deterministic order.
+
+    A path listed twice is not filtered here (that would hold every path in memory); the
+    catalogue's uniqueness makes the second one "already present".
+    """
     for source in sources:
         if source.is_dir():
-            produced: Iterator[Item | BadRow] = _folder(source)
+            yield from _folder(source)
         elif source.is_file() and source.suffix.lower() == ".csv":
-            produced = _manifest(source, allow_outside)
+            yield from _manifest(source, allow_outside)
         elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
-            produced = iter([Item(path=source.resolve())])
+            yield Item(path=source.resolve())
         else:
             raise ConfigError(
                 f"{source}: not a folder, a photo or a manifest .csv — give folders of "
                 "geotagged photos or a CSV with columns path,lat,lon"
             )
-        for entry in produced:
-            if isinstance(entry, Item):
-                if entry.path in seen:
-                    continue
-                seen.add(entry.path)
-            yield entry
 
 
 def _folder(root: Path) -> Iterator[Item]:
@@ -87,7 +84,8 @@ def _number(row: dict[str, str], column: str, line: int, manifest: Path) -> floa
 
 
 def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
-    base = manifest.parent.resolve()
+    base = str(manifest.parent.resolve())
+    base_prefix = base.rstrip(os.sep) + os.sep
     with open(manifest, newline="", encoding="utf-8-sig") as handle:
         reader = csv.DictReader(handle)
         header = [c.strip() for c in reader.fieldnames or []]
@@ -111,15 +109,17 @@ def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
                 if lat is None or lon is None:
                     raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
                 check_position(lat, lon, f"{manifest}:{line}")
-                path = (base / name).resolve()
-                if not allow_outside and not path.is_relative_to(base):
+                # Lexical check (no syscalls: manifests can hold millions of rows); links
+                # inside the manifest's folder are trusted like the folder itself.
+                joined = os.path.normpath(os.path.join(base, name))
+                if not allow_outside and not joined.startswith(base_prefix):
                     raise RejectedItem(
                         "outside-manifest",
                         f"{manifest}:{line}: {name} leads outside the manifest's folder "
                         "(pass --allow-outside to accept such paths)",
                     )
                 yield Item(
-                    path=path,
+                    path=Path(joined),
                     lat=lat,
                     lon=lon,
                     heading_deg=_number(row, "heading", line, manifest),
