@@ -7,7 +7,6 @@ so loading the same photos twice, or from two processes at once, stores each ima
 import statistics
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import psycopg
@@ -126,7 +125,7 @@ def _stage(conn: Connection, rows: Iterable[tuple[Any, ...]]) -> None:
 def _staged_row(s: Scanned, n_features: int | None, offset: int | None) -> tuple[Any, ...]:
     p = s.position
     return (
-        str(s.path),
+        s.path,
         s.sha256,
         p.lat,
         p.lon,
@@ -249,7 +248,7 @@ def _outcome(
     stored: Sequence[str],
 ) -> BatchOutcome:
     done = set(stored)
-    rest = [s for s, _, _ in items if str(s.path) not in done]
+    rest = [s for s, _, _ in items if s.path not in done]
     by_hash: dict[bytes, str] = {}
     hashes = [s.sha256 for s in rest if s.sha256 is not None]
     if hashes:
@@ -264,10 +263,10 @@ def _outcome(
     present, duplicates = [], []
     for s in rest:
         other = by_hash.get(s.sha256) if s.sha256 is not None else None
-        if other is not None and other != str(s.path):
-            duplicates.append((str(s.path), other))
+        if other is not None and other != s.path:
+            duplicates.append((s.path, other))
         else:
-            present.append(str(s.path))
+            present.append(s.path)
     if stored:
         clear_failures(conn, collection_id, list(stored))
     return BatchOutcome(stored=list(stored), present=present, duplicates=duplicates)
@@ -329,7 +328,7 @@ def pending_items(conn: Connection, collection_id: int) -> list[Item]:
     )
     return [
         Item(
-            path=Path(r.source_path),
+            path=r.source_path,
             lat=r.lat,
             lon=r.lon,
             heading_deg=r.heading_deg,

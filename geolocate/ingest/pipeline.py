@@ -5,11 +5,19 @@ catalogue transaction with its rows — so a run killed at any moment loses at m
 in flight, and a re-run skips everything committed (by content hash).
 """
 
+import functools
 import multiprocessing
 import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+    as_completed,
+    wait,
+)
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -21,6 +29,7 @@ from rich.progress import (
     Progress,
     ProgressColumn,
     Task,
+    TaskID,
     TaskProgressColumn,
     TextColumn,
     TimeElapsedColumn,
@@ -128,10 +137,13 @@ def _run(
     workers = options.workers or os.cpu_count() or 1
     chunk_size = POSITIONS_CHUNK if options.positions_only else EXTRACT_CHUNK
     col: catalogue.Collection | None = None
+    # Positions only: the catalogue stores chunk k while this thread parses chunk k+1.
+    registering: Future[None] | None = None
     with (
         _Pool(workers) as pool,
         _progress(options.progress) as progress,
         _ShardWriter(engine, data_dir) as writer,
+        ThreadPoolExecutor(1) as background,
     ):
         task = progress.add_task(
             "registering" if options.positions_only else "ingesting", total=total
@@ -153,7 +165,7 @@ def _run(
             )
             for result in results:
                 if isinstance(result, Failed):
-                    failures.append((str(result.path), result.error))
+                    failures.append((result.path, result.error))
                 else:
                     scanned.append(result)
             progress.advance(task, len(chunk) - len(scanned))
@@ -167,8 +179,12 @@ def _run(
                     )
             if col is not None:
                 if options.positions_only:
-                    _register(engine, col.id, scanned, summary)
-                    progress.advance(task, len(scanned))
+                    if registering is not None:
+                        registering.result()
+                    registering = background.submit(_register, engine, col.id, scanned, summary)
+                    registering.add_done_callback(
+                        functools.partial(_advance_when_done, progress, task, len(scanned))
+                    )
                 else:
                     writer.open(col.id)
                     _extract(
@@ -184,7 +200,13 @@ def _run(
                     )
             summary.failures += failures
             _store_failures(engine, col, options.collection, failures)
+        if registering is not None:
+            registering.result()
     return summary
+
+
+def _advance_when_done(progress: Progress, task: TaskID, n: int, _: Future[None]) -> None:
+    progress.advance(task, n)
 
 
 def _store_failures(
@@ -267,12 +289,12 @@ def _extract(
         assert s.sha256 is not None  # scan_item(need_file=True) always hashes
         other = known.get(s.sha256) or first_of.get(s.sha256)
         if other is None:
-            first_of[s.sha256] = str(s.path)
+            first_of[s.sha256] = s.path
             unique.append(s)
-        elif other == str(s.path):
+        elif other == s.path:
             summary.present += 1
         else:  # the same content under another name, stored or earlier in this run
-            summary.duplicates.append((str(s.path), other))
+            summary.duplicates.append((s.path, other))
     advance(len(scanned) - len(unique))
 
     extract_options = ExtractOptions(options.max_side, options.max_features, options.max_pixels)
@@ -280,7 +302,7 @@ def _extract(
     for result in pool.map(extract_item, unique, extract_options):
         advance(1)
         if isinstance(result, Failed):
-            failures.append((str(result.path), result.error))
+            failures.append((result.path, result.error))
             continue
         batch.append(result)
         if len(batch) >= options.batch_size:
@@ -347,7 +369,7 @@ def _commit(
     summary.present += len(outcome.present)
     summary.duplicates += outcome.duplicates
     stored = set(outcome.stored)
-    summary.features += sum(len(e.features) for e in batch if str(e.scanned.path) in stored)
+    summary.features += sum(len(e.features) for e in batch if e.scanned.path in stored)
 
 
 class _Pool:

@@ -24,7 +24,7 @@ REQUIRED_COLUMNS = ("path", "lat", "lon")
 class Item:
     """One photo to ingest; lat/lon set when a manifest gives them (they win over EXIF)."""
 
-    path: Path
+    path: str  # absolute; a str, not a Path: manifests can hold millions of rows
     lat: float | None = None
     lon: float | None = None
     heading_deg: float | None = None
@@ -51,7 +51,7 @@ def scan(sources: list[Path], *, allow_outside: bool = False) -> Iterator[Item |
         elif source.is_file() and source.suffix.lower() == ".csv":
             yield from _manifest(source, allow_outside)
         elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
-            yield Item(path=source.resolve())
+            yield Item(path=str(source.resolve()))
         else:
             raise ConfigError(
                 f"{source}: not a folder, a photo or a manifest .csv — give folders of "
@@ -65,7 +65,7 @@ def _folder(root: Path) -> Iterator[Item]:
         dirnames.sort()
         for name in sorted(filenames):
             if Path(name).suffix.lower() in IMAGE_SUFFIXES:
-                yield Item(path=Path(dirpath) / name)
+                yield Item(path=os.path.join(dirpath, name))
 
 
 def _number(row: dict[str, str], column: str, line: int, manifest: Path) -> float | None:
@@ -119,7 +119,7 @@ def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
                         "(pass --allow-outside to accept such paths)",
                     )
                 yield Item(
-                    path=Path(joined),
+                    path=joined,
                     lat=lat,
                     lon=lon,
                     heading_deg=_number(row, "heading", line, manifest),

@@ -22,7 +22,7 @@ from geolocate.ingest.sources import Item
 class Scanned:
     """A readable photo with its content hash and position."""
 
-    path: Path
+    path: str
     sha256: bytes | None  # None: positions-only row whose file is not there (yet)
     position: Position
     width: int | None
@@ -37,7 +37,7 @@ class Extracted:
 
 @dataclass(frozen=True)
 class Failed:
-    path: Path
+    path: str
     error: RejectedItem
 
 
@@ -64,7 +64,7 @@ def scan_item(
     item: Item, max_pixels: int = DEFAULT_MAX_PIXELS, need_file: bool = True
 ) -> Scanned | Failed:
     """Hash the file and read its size and (unless the manifest gave one) GPS position."""
-    path = item.path
+    path = Path(item.path)
     manifest_position = (
         Position(lat=item.lat, lon=item.lon, alt_m=item.alt_m, heading_deg=item.heading_deg)
         if item.lat is not None and item.lon is not None
@@ -73,7 +73,7 @@ def scan_item(
     try:
         if not path.exists() and not path.is_symlink():
             if manifest_position is not None and not need_file:
-                return Scanned(path, None, manifest_position, None, None)
+                return Scanned(item.path, None, manifest_position, None, None)
             raise RejectedItem("missing", f"{path}: file not found")
         try:
             digest = file_sha256(path)
@@ -85,15 +85,15 @@ def scan_item(
             swapped = img.getexif().get(0x0112, 1) in (5, 6, 7, 8)
             width, height = (img.height, img.width) if swapped else (img.width, img.height)
             position = manifest_position or gps_position(img, path)
-        return Scanned(path, digest, position, width, height)
+        return Scanned(item.path, digest, position, width, height)
     except RejectedItem as exc:
-        return Failed(path, exc)
+        return Failed(item.path, exc)
 
 
 def extract_item(scanned: Scanned, options: ExtractOptions) -> Extracted | Failed:
     """Decode completely and extract SIFT; RejectedItem reasons become Failed."""
     try:
-        loaded = load_gray(scanned.path, options.max_side, options.max_pixels)
+        loaded = load_gray(Path(scanned.path), options.max_side, options.max_pixels)
         features = extract(loaded.gray, options.max_features)
         if len(features) == 0:
             raise RejectedItem("no-features", f"{scanned.path}: SIFT finds no features in it")
