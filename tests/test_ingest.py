@@ -59,7 +59,10 @@ def test_lund_folder_positions_match_the_manifest(engine: Engine, tmp_path: Path
         assert features_of(tmp_path, row)["x"].max() < 512
     with engine.connect() as conn:
         srid = conn.execute(text("SELECT srid FROM collections WHERE name = 'c'")).scalar_one()
+        stats = conn.execute(text("SELECT * FROM collection_stats WHERE name = 'c'")).one()
     assert srid == 32633  # Lund lies in UTM zone 33N
+    assert (stats.n_images, stats.n_ready, stats.n_ingest_failures) == (29, 29, 0)
+    assert stats.n_features == sum(int(r["n_features"]) for r in stored.values())  # type: ignore[call-overload]
 
 
 def test_brighton_large_drone_photos(engine: Engine, tmp_path: Path) -> None:
