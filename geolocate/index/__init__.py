@@ -1,0 +1,1 @@
+"""Per-cell nearest-neighbour indexes over SIFT descriptors (FLANN by default)."""

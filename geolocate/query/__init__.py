@@ -1,0 +1,1 @@
+"""Localize a photo: match it in the cells of its prior, verify, pool, rank, estimate."""

@@ -1,0 +1,104 @@
+"""Location priors: where the photo is known to have been taken, roughly.
+
+All forms become one WGS84 geometry handed to PostGIS. A circle stays a point plus a
+radius in metres, so that cell selection and the post-filter are exact for it (distances
+are measured in the collection's metric SRID), rather than a polygon approximation.
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from PIL import Image
+
+from geolocate.errors import ConfigError, RejectedItem
+from geolocate.ingest.exif import check_position, gps_position
+
+
+@dataclass(frozen=True)
+class Prior:
+    """A WGS84 geometry (GeoJSON text), optionally grown by ``radius_m`` metres."""
+
+    geojson: str
+    radius_m: float = 0.0
+    label: str = ""
+
+    def describe(self) -> str:
+        return self.label or "geometry"
+
+
+def _numbers(text: str, count: int, form: str) -> list[float]:
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        raise ConfigError(f"prior {text!r} is not of the form {form}")
+    return values
+
+
+def circle(text: str) -> Prior:
+    """``LAT,LON,RADIUS_M``."""
+    lat, lon, radius = _numbers(text, 3, "LAT,LON,RADIUS_M (e.g. 55.698,13.195,500)")
+    _check(lat, lon, text)
+    if radius <= 0:
+        raise ConfigError(f"prior radius {radius} must be positive metres")
+    point = json.dumps({"type": "Point", "coordinates": [lon, lat]})
+    return Prior(point, radius, f"within {radius:g} m of {lat:.6f},{lon:.6f}")
+
+
+def bbox(text: str) -> Prior:
+    """``WEST,SOUTH,EAST,NORTH`` in degrees."""
+    w, s, e, n = _numbers(text, 4, "WEST,SOUTH,EAST,NORTH (e.g. 13.18,55.69,13.21,55.71)")
+    _check(s, w, text)
+    _check(n, e, text)
+    if not (w < e and s < n):
+        raise ConfigError(f"prior box {text!r} needs WEST < EAST and SOUTH < NORTH")
+    ring = [[w, s], [e, s], [e, n], [w, n], [w, s]]
+    return Prior(json.dumps({"type": "Polygon", "coordinates": [ring]}), 0.0, f"box {text}")
+
+
+def geojson_file(path: Path) -> Prior:
+    """A GeoJSON geometry, Feature or FeatureCollection (its geometries' union) in WGS84."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"prior file {path}: not readable GeoJSON ({exc})") from None
+    geoms = []
+    if data.get("type") == "FeatureCollection":
+        geoms = [f.get("geometry") for f in data.get("features", [])]
+    elif data.get("type") == "Feature":
+        geoms = [data.get("geometry")]
+    else:
+        geoms = [data]
+    geoms = [
+        g
+        for g in geoms
+        if isinstance(g, dict) and ("coordinates" in g or g.get("type") == "GeometryCollection")
+    ]
+    if not geoms:
+        raise ConfigError(f"prior file {path}: holds no GeoJSON geometry")
+    geometry = geoms[0] if len(geoms) == 1 else {"type": "GeometryCollection", "geometries": geoms}
+    return Prior(json.dumps(geometry), 0.0, f"GeoJSON {path.name}")
+
+
+def from_exif(photo: Path, radius_m: float) -> Prior:
+    """The photo's own EXIF GPS position, as a circle of ``radius_m``."""
+    if radius_m <= 0:
+        raise ConfigError(f"--prior-exif radius {radius_m} must be positive metres")
+    try:
+        with Image.open(photo) as img:
+            position = gps_position(img, photo)
+    except RejectedItem as exc:
+        raise ConfigError(f"--prior-exif: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"--prior-exif: cannot read {photo} ({exc})") from None
+    return circle(f"{position.lat},{position.lon},{radius_m}")
+
+
+def _check(lat: float, lon: float, text: str) -> None:
+    try:
+        check_position(lat, lon, f"prior {text!r}")
+    except RejectedItem as exc:
+        raise ConfigError(str(exc)) from None
