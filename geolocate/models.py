@@ -6,6 +6,7 @@ Functions, triggers and views are not models: they live in ``db/*.sql``.
 """
 
 from datetime import datetime
+from typing import Any
 
 from geoalchemy2 import Geometry, WKBElement
 from sqlalchemy import (
@@ -21,6 +22,7 @@ from sqlalchemy import (
     UniqueConstraint,
     func,
 )
+from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 # Deterministic constraint names, so migrations can drop and alter them by name.
@@ -48,6 +50,9 @@ class Collection(Base):
     name: Mapped[str] = mapped_column(Text, unique=True)
     srid: Mapped[int] = mapped_column(comment="metric projected SRID (given, or the UTM zone)")
     description: Mapped[str | None] = mapped_column(Text)
+    feature_params: Mapped[dict[str, Any] | None] = mapped_column(
+        JSONB, comment="SIFT settings of its features (max_side, max_features): queries reuse them"
+    )
     created_at: Mapped[datetime] = mapped_column(server_default=func.now())
 
 

@@ -297,3 +297,17 @@ def test_cli_exit_code_and_report_for_partial_failure(db_url: URL, tmp_path: Pat
         _cli(db_url, data, str(tmp_path / "missing")), capture_output=True, text=True
     )
     assert nothing.returncode == 2 and "not a folder, a photo or a manifest" in nothing.stderr
+
+
+def test_a_collection_keeps_one_set_of_sift_settings(engine: Engine, tmp_path: Path) -> None:
+    from geolocate.errors import ConfigError
+
+    copy_photos("lund", tmp_path / "a", ["01.jpg"])
+    copy_photos("lund", tmp_path / "b", ["03.jpg"])
+    ingest(engine, tmp_path, [tmp_path / "a"], options())
+    with engine.connect() as conn:
+        params = conn.execute(text("SELECT feature_params FROM collections")).scalar_one()
+    assert params == {"max_side": 512, "max_features": 300}
+    with pytest.raises(ConfigError, match="made with --max-side 512, --max-features 300"):
+        ingest(engine, tmp_path, [tmp_path / "b"], options(max_side=1024))
+    assert set(rows(engine)) == {"01.jpg"}

@@ -4,6 +4,7 @@ Rows go through a temporary staging table (COPY) and an INSERT … ON CONFLICT D
 so loading the same photos twice, or from two processes at once, stores each image once.
 """
 
+import json
 import statistics
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -82,6 +83,31 @@ def get_or_create_collection(
         assert found is not None
         return found
     return Collection(created, name, int(srid), created=True)
+
+
+def claim_feature_params(conn: Connection, collection: Collection, params: dict[str, int]) -> None:
+    """Record the collection's SIFT settings on first extraction; refuse different ones later.
+
+    Mixed settings would make descriptors incomparable in one index, and queries must be
+    extracted the same way as the database.
+    """
+    conn.execute(
+        text(
+            "UPDATE collections SET feature_params = CAST(:p AS jsonb) "
+            "WHERE id = :c AND feature_params IS NULL"
+        ),
+        {"c": collection.id, "p": json.dumps(params)},
+    )
+    stored = conn.execute(
+        text("SELECT feature_params FROM collections WHERE id = :c"), {"c": collection.id}
+    ).scalar_one()
+    if stored != params:
+        given = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in params.items())
+        have = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in stored.items())
+        raise ConfigError(
+            f"collection {collection.name!r} holds features made with {have}, not {given}: "
+            "use the same settings or another collection"
+        )
 
 
 def existing_hashes(

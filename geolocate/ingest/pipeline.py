@@ -186,6 +186,16 @@ def _run(
                         functools.partial(_advance_when_done, progress, task, len(scanned))
                     )
                 else:
+                    if not writer.opened:
+                        with engine.begin() as conn:
+                            catalogue.claim_feature_params(
+                                conn,
+                                col,
+                                {
+                                    "max_side": options.max_side,
+                                    "max_features": options.max_features,
+                                },
+                            )
                     writer.open(col.id)
                     _extract(
                         engine,
@@ -328,6 +338,10 @@ class _ShardWriter:
 
     def __enter__(self) -> "_ShardWriter":
         return self
+
+    @property
+    def opened(self) -> bool:
+        return self._conn is not None
 
     def open(self, collection_id: int) -> None:
         if self._conn is not None:

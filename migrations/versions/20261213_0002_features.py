@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 import sqlalchemy as sa
 from alembic import op
+from sqlalchemy.dialects import postgresql
 
 revision: str = "0002"
 down_revision: str | None = "0001"
@@ -17,6 +18,15 @@ depends_on: str | Sequence[str] | None = None
 
 
 def upgrade() -> None:
+    op.add_column(
+        "collections",
+        sa.Column(
+            "feature_params",
+            postgresql.JSONB(),
+            nullable=True,
+            comment="SIFT settings of its features (max_side, max_features): queries reuse them",
+        ),
+    )
     op.create_table(
         "feature_shards",
         sa.Column("id", sa.Integer(), sa.Identity(), nullable=False),
@@ -99,3 +109,4 @@ def downgrade() -> None:
     op.drop_column("images", "n_features")
     op.drop_index("ix_feature_shards_collection_id", table_name="feature_shards")
     op.drop_table("feature_shards")
+    op.drop_column("collections", "feature_params")
