@@ -8,6 +8,7 @@ revision never runs a newer file against tables that do not exist yet.
 """
 
 import hashlib
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -78,6 +79,20 @@ def head_revision() -> str:
 
 def current_revision(connection: Connection) -> str | None:
     return MigrationContext.configure(connection).get_current_revision()
+
+
+VIEW_PATTERN = re.compile(r"CREATE\s+(?:OR\s+REPLACE\s+)?VIEW\s+(\w+)", re.IGNORECASE)
+
+
+def drop_views(connection: Connection) -> None:
+    """Drop the views of ``db/*.sql`` before migrations run; reaching head recreates them.
+
+    Views pin the columns they read, so a migration could not alter or drop those. Without
+    CASCADE: a view of the user's built on ours makes the migration stop, not vanish.
+    """
+    names = [m for path in sql_files() for m in VIEW_PATTERN.findall(path.read_text())]
+    for name in reversed(names):
+        connection.execute(text(f'DROP VIEW IF EXISTS "{name}"'))
 
 
 def recorded_sql_files(connection: Connection) -> dict[str, str]:

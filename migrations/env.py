@@ -13,7 +13,7 @@ from sqlalchemy import Connection, Engine
 from geolocate.config import Settings
 from geolocate.database import connect
 from geolocate.models import Base
-from geolocate.schema import apply_sql_files, include_object
+from geolocate.schema import apply_sql_files, drop_views, include_object
 
 
 def _include(obj, name, obj_type, reflected, compare_to):  # type: ignore[no-untyped-def]
@@ -34,6 +34,7 @@ def run(connection: Connection) -> None:
         transaction_per_migration=False,
     )
     with context.begin_transaction():
+        drop_views(connection)
         context.run_migrations()
         # Functions and views follow the tables once the database is at head.
         heads = ScriptDirectory.from_config(context.config).get_heads()
