@@ -30,7 +30,8 @@ app = typer.Typer(
     name="geolocate",
     help="Tell where a photo was taken by matching it against geotagged photos.\n\n"
     "Command groups, one example each:\n\n"
-    "  geolocate db status        bring up the catalogue and show its schema revision",
+    "  geolocate db status        bring up the catalogue and show its schema revision\n\n"
+    "  geolocate synth city /tmp/city --images 1000   render a synthetic test city",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
     rich_markup_mode=None,
@@ -81,8 +82,10 @@ def settings_of(ctx: typer.Context) -> Settings:
 
 
 from geolocate.cli import db as _db  # noqa: E402  (registers the group on app)
+from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
+app.add_typer(_synth.app, name="synth")
 
 
 def main() -> None:

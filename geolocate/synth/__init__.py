@@ -3,10 +3,7 @@
 `layout` draws the road network and the sample points (shared by `positions`, which streams
 positions only, and `city`, which renders pixels); `world` puts box buildings along the roads;
 `textures` paints their facades from scikit-image's photographs plus drawn signs; `render`
-projects them through a pinhole camera; `exif` writes the JPEGs with GPS tags.
+projects them through a pinhole camera; `queries` places and degrades query photos; `exif`
+writes the JPEGs with GPS tags. Entry points: `city.make_city` and
+`positions.write_positions` (not re-exported here, so that importing the package is cheap).
 """
-
-from geolocate.synth.city import CityParams, make_city
-from geolocate.synth.positions import write_positions
-
-__all__ = ["CityParams", "make_city", "write_positions"]

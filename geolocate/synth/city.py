@@ -95,9 +95,20 @@ def plan(world: World, params: CityParams) -> tuple[list[Job], list[Job], list[s
     lay = world.layout
     rows = db_rows(lay, world.origin, params.images, 0, params.images)
     db = [
-        Job(path, db_camera(float(lay.x[p]), float(lay.y[p]), float(h)), float(a), float(o), float(h))
+        Job(
+            path,
+            db_camera(float(lay.x[p]), float(lay.y[p]), float(h)),
+            float(a),
+            float(o),
+            float(h),
+        )
         for path, p, a, o, h in zip(
-            rows.paths(), rows.point.tolist(), rows.lat, rows.lon, rows.heading.tolist(), strict=True
+            rows.paths(),
+            rows.point.tolist(),
+            rows.lat,
+            rows.lon,
+            rows.heading.tolist(),
+            strict=True,
         )
     ]
     specs = plan_queries(world, params.queries)
@@ -191,7 +202,10 @@ def _render_all(
 
 
 def make_city(
-    out_dir: Path, params: CityParams, overwrite: bool = False, on_progress: Callable[[int], None] | None = None
+    out_dir: Path,
+    params: CityParams,
+    overwrite: bool = False,
+    on_progress: Callable[[int], None] | None = None,
 ) -> CityResult:
     """Write `db/`, `query/`, `manifest.csv` and `world.json` under `out_dir`."""
     params.validate()
@@ -218,14 +232,23 @@ def make_city(
     )
 
 
-def _write_manifest(path: Path, db: list[Job], queries: list[Job], matches: list[list[str]]) -> None:
+def _write_manifest(
+    path: Path, db: list[Job], queries: list[Job], matches: list[list[str]]
+) -> None:
     buf = io.StringIO()
     out = csv.writer(buf, lineterminator="\n")
     out.writerow(["path", "lat", "lon", "heading", "role", "matches"])
     for job in db:
         out.writerow([job.path, f"{job.lat:.7f}", f"{job.lon:.7f}", f"{job.heading:.2f}", "db", ""])
     for job, m in zip(queries, matches, strict=True):
-        row = [job.path, f"{job.lat:.7f}", f"{job.lon:.7f}", f"{job.heading:.2f}", "query", ";".join(m)]
+        row = [
+            job.path,
+            f"{job.lat:.7f}",
+            f"{job.lon:.7f}",
+            f"{job.heading:.2f}",
+            "query",
+            ";".join(m),
+        ]
         out.writerow(row)
     path.write_text(buf.getvalue(), encoding="ascii")
 
@@ -258,11 +281,13 @@ def _write_world(
             {
                 "path": job.path,
                 "kind": kind,
-                **{k: round(v, 4) if isinstance(v, float) else v for k, v in asdict(job.camera).items()},
+                **{
+                    k: round(v, 4) if isinstance(v, float) else v
+                    for k, v in asdict(job.camera).items()
+                },
                 "facades": {str(f): s for f, s in facades.items()},
             }
             for job, kind, facades in zip(queries, kinds, seen, strict=True)
         ],
     }
     path.write_text(json.dumps(doc, separators=(",", ":")) + "\n", encoding="ascii")
-

@@ -22,14 +22,17 @@ def parse_origin(text: str) -> tuple[float, float]:
     try:
         lat, lon = (float(p) for p in parts)
     except ValueError:
-        raise ConfigError(f"--origin must be LAT,LON in degrees, e.g. 55.70,13.19; got {text!r}")
+        msg = f"--origin must be LAT,LON in degrees, e.g. 55.70,13.19; got {text!r}"
+        raise ConfigError(msg) from None
     check_origin(lat, lon)
     return lat, lon
 
 
 def check_origin(lat: float, lon: float) -> None:
     if not (math.isfinite(lat) and abs(lat) <= MAX_ABS_LAT):
-        raise ConfigError(f"origin latitude {lat} is out of range: use -{MAX_ABS_LAT}..{MAX_ABS_LAT}")
+        raise ConfigError(
+            f"origin latitude {lat} is out of range: use -{MAX_ABS_LAT}..{MAX_ABS_LAT}"
+        )
     if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
         raise ConfigError(f"origin longitude {lon} is out of range: use -180..180")
 

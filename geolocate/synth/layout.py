@@ -10,6 +10,7 @@ Everything is numpy per core or per road; nothing is per point in Python.
 """
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,7 +166,7 @@ def _rural_roads(
     centres = np.array([[c.x, c.y] for c in cores])
     keep_out = np.array([c.radius + STREET_SPACING_M for c in cores])
 
-    def candidates() -> F64:
+    def candidates() -> Iterator[F64]:
         # First the roads between cores (each to its nearest bigger one), then wanderers.
         for i in range(1, len(cores)):
             j = int(np.argmin(np.hypot(*(centres[:i] - centres[i]).T)))

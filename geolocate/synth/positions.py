@@ -70,20 +70,23 @@ def _heading_text() -> list[str]:
     return [f"{c // 100}.{c % 100:02d}" for c in range(36000)]
 
 
-def _chunks(
-    layout: Layout, origin: tuple[float, float], count: int
-) -> Iterator[tuple[int, str]]:
+def _chunks(layout: Layout, origin: tuple[float, float], count: int) -> Iterator[tuple[int, str]]:
     step = CHUNK_POINTS * HEADINGS
     headings = _heading_text()
     for start in range(0, count, step):
         r = db_rows(layout, origin, count, start, start + step)
         # lat,lon are formatted once per sample point and shared by its 12 rows.
         first = np.flatnonzero(np.r_[True, r.point[1:] != r.point[:-1]])
-        where = [f",{a:.7f},{o:.7f}," for a, o in zip(r.lat[first].tolist(), r.lon[first].tolist(), strict=True)]
+        where = [
+            f",{a:.7f},{o:.7f},"
+            for a, o in zip(r.lat[first].tolist(), r.lon[first].tolist(), strict=True)
+        ]
         slot = np.cumsum(np.r_[False, r.point[1:] != r.point[:-1]]).tolist()
         text = "".join(
             f"db/p{p:07d}_h{k:02d}.jpg{where[s]}{headings[c]}\n"
-            for p, k, s, c in zip(r.point.tolist(), r.k.tolist(), slot, r.centideg.tolist(), strict=True)
+            for p, k, s, c in zip(
+                r.point.tolist(), r.k.tolist(), slot, r.centideg.tolist(), strict=True
+            )
         )
         yield len(r.point), text
 
@@ -98,7 +101,9 @@ def write_positions(
 ) -> Layout:
     """Write `count` rows `path,lat,lon,heading`; returns the layout they lie on."""
     validate(count, origin, extent_km)
-    layout = make_layout(seed, points_needed(count), None if extent_km is None else extent_km * 1000)
+    layout = make_layout(
+        seed, points_needed(count), None if extent_km is None else extent_km * 1000
+    )
     tmp = out.with_name(out.name + ".part")
     with tmp.open("w", encoding="ascii", newline="") as fh:
         fh.write(HEADER)

@@ -112,9 +112,9 @@ def degrade(
         ids[on] = -1
     sigma = float(rng.uniform(0.0, 1.6))
     if sigma > 0.3:
-        img = cv2.GaussianBlur(img, (0, 0), sigma)
+        img = np.asarray(cv2.GaussianBlur(img, (0, 0), sigma), dtype=np.uint8)
     gain, gamma = float(rng.uniform(0.6, 1.4)), float(rng.uniform(0.8, 1.25))
     lut = np.clip(255.0 * (np.arange(256) / 255.0) ** gamma * gain, 0, 255).astype(np.uint8)
-    img = cv2.LUT(img, lut)
+    img = np.asarray(cv2.LUT(img, lut), dtype=np.uint8)
     noise = rng.normal(0.0, float(rng.uniform(1.0, 6.0)), img.shape)
     return np.clip(img + noise, 0, 255).astype(np.uint8)

@@ -46,7 +46,11 @@ class Camera:
     def K(self) -> F64:
         # Pixel centres at integer coordinates, as cv2.warpPerspective samples them.
         return np.array(
-            [[self.focal, 0, (self.width - 1) / 2], [0, self.focal, (self.height - 1) / 2], [0, 0, 1]]
+            [
+                [self.focal, 0, (self.width - 1) / 2],
+                [0, self.focal, (self.height - 1) / 2],
+                [0, 0, 1],
+            ]
         )
 
     def R(self) -> F64:
@@ -58,7 +62,7 @@ class Camera:
         p, r = math.radians(self.pitch), math.radians(self.roll)
         pitch = np.array([[1, 0, 0], [0, math.cos(p), math.sin(p)], [0, -math.sin(p), math.cos(p)]])
         roll = np.array([[math.cos(r), math.sin(r), 0], [-math.sin(r), math.cos(r), 0], [0, 0, 1]])
-        return roll @ pitch @ base
+        return np.asarray(roll @ pitch @ base, dtype=np.float64)
 
 
 def _clip(poly: F64, planes: F64) -> F64:
@@ -104,8 +108,12 @@ def background(
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(cam.K()).T @ cam.R()
     elev = rays[..., 2] / np.linalg.norm(rays, axis=-1)
-    sky = np.array([200.0, 215.0, 235.0]) + np.clip(elev, 0, 1)[..., None] * np.array([-110, -70, -15])
-    ground = np.array([118.0, 116.0, 112.0]) + np.clip(-elev, 0, 1)[..., None] * np.array([-50, -50, -50])
+    sky = np.array([200.0, 215.0, 235.0]) + np.clip(elev, 0, 1)[..., None] * np.array(
+        [-110, -70, -15]
+    )
+    ground = np.array([118.0, 116.0, 112.0]) + np.clip(-elev, 0, 1)[..., None] * np.array(
+        [-50, -50, -50]
+    )
     haze = np.exp(-np.abs(elev) * 25)[..., None]
     img = np.where(elev[..., None] >= 0, sky, ground) * (1 - haze) + FOG_GREY * haze
     return np.ascontiguousarray(np.clip(img, 0, 255).astype(np.uint8))
@@ -196,7 +204,7 @@ def _draw(
     depth = float(poly[:, 2].mean())
     # The texture level whose texels are about one pixel where the facade is seen.
     ratio = TEXELS_PER_M * depth / cam.focal
-    level = min(LEVELS - 1, max(0, int(math.floor(math.log2(max(ratio, 1.0))))))
+    level = min(LEVELS - 1, max(0, math.floor(math.log2(max(ratio, 1.0)))))
     front = int(world.kind[i]) == FRONT
     tex = cache.get(texture_seed(world, i), width, height, front, bool(world.urban[i]), level)
     th, tw = tex.shape[:2]

@@ -60,7 +60,9 @@ def photo_pyramid(name: str) -> tuple[U8, ...]:
     levels = [img]
     for _ in range(3):
         levels.append(cv2.pyrDown(levels[-1]))
-    return tuple(np.pad(lv, ((0, lv.shape[0]), (0, lv.shape[1]), (0, 0)), mode="symmetric") for lv in levels)
+    return tuple(
+        np.pad(lv, ((0, lv.shape[0]), (0, lv.shape[1]), (0, 0)), mode="symmetric") for lv in levels
+    )
 
 
 def _photo_crop(
@@ -76,10 +78,10 @@ def _photo_crop(
     bx = ((offset[0] + 0.5 * ratio + 0.5) / k - 0.5) % tw
     by = ((offset[1] + 0.5 * ratio + 0.5) / k - 0.5) % th
     m = np.array([[a, 0.0, bx], [0.0, a, by]])
-    return cv2.warpAffine(
+    return np.asarray(cv2.warpAffine(
         pyr[lvl], m, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_WRAP,
-    )  # fmt: skip
+    ), dtype=np.uint8)  # fmt: skip
 
 
 def _colour(rng: np.random.Generator, strength: float) -> NDArray[np.float32]:
@@ -143,12 +145,15 @@ def paint_facade(
         offset = (float(rng.uniform(0, 2000)), float(rng.uniform(0, 2000)))
         layers.append(_photo_crop(name, scale, offset, ppm_x, (tw, th)))
     alpha = float(rng.uniform(0.35, 0.65))
-    wall = cv2.addWeighted(layers[0], alpha, layers[1], 1.0 - alpha, 0.0)
+    wall = np.asarray(
+        cv2.addWeighted(layers[0], alpha, layers[1], 1.0 - alpha, 0.0), dtype=np.uint8
+    )
     contrast = float(rng.uniform(0.45, 0.95)) if front else float(rng.uniform(0.3, 0.6))
     mix = _colour(rng, 0.12) * contrast
     mean = np.array(cv2.mean(wall)[:3])
     offset_rgb = rng.uniform(60, 190, 3) - mix @ mean
-    wall = cv2.transform(wall, np.hstack([mix, offset_rgb[:, None]]).astype(np.float32))
+    affine = np.hstack([mix, offset_rgb[:, None]]).astype(np.float32)
+    wall = np.asarray(cv2.transform(wall, affine), dtype=np.uint8)
 
     # Windows: floors of 3.2 m; urban street fronts keep the ground floor for the shop.
     ground = 4.0 if front and urban else 0.0
@@ -169,10 +174,14 @@ def paint_facade(
             if not front and keep < 0.5:
                 continue
             x = margin + c * pitch
-            cv2.rectangle(wall, px(x - 0.1, top - 0.1), px(x + win_w + 0.1, top + win_h + 0.1), frame, -1)
+            cv2.rectangle(
+                wall, px(x - 0.1, top - 0.1), px(x + win_w + 0.1, top + win_h + 0.1), frame, -1
+            )
             cv2.rectangle(wall, px(x, top), px(x + win_w, top + win_h), _tup(tone), -1)
             if blind < 0.35:
-                cv2.rectangle(wall, px(x, top), px(x + win_w, top + win_h * blind / 0.35), curtain, -1)
+                cv2.rectangle(
+                    wall, px(x, top), px(x + win_w, top + win_h * blind / 0.35), curtain, -1
+                )
             cv2.line(wall, px(x + win_w / 2, top), px(x + win_w / 2, top + win_h), frame, bar)
 
     if front and urban:
@@ -180,7 +189,9 @@ def paint_facade(
     elif front:
         door_x = float(rng.uniform(1.0, max(1.1, width_m - 2.2)))
         number = str(int(rng.integers(1, 300)))
-        cv2.rectangle(wall, px(door_x, height_m - 2.1), px(door_x + 1.0, height_m), _rgb(rng, 30, 160), -1)
+        cv2.rectangle(
+            wall, px(door_x, height_m - 2.1), px(door_x + 1.0, height_m), _rgb(rng, 30, 160), -1
+        )
         plate = (*px(door_x + 1.2, height_m - 2.4), *px(door_x + 2.0, height_m - 1.8))
         _put_text(wall, number, plate, (250, 250, 250), cv2.FONT_HERSHEY_SIMPLEX)
     return wall
@@ -229,7 +240,9 @@ def _shopfront(
         cv2.rectangle(wall, a, b, pane, -1)
         pw, ph = b[0] - a[0] - 4, b[1] - a[1] - 4
         if poster < 0.6 and pw > 2 and ph > 2:  # a poster behind the glass
-            crop = _photo_crop(name, float(scale), (float(ox), float(oy)), (b[0] - a[0]) / w, (pw, ph))
+            crop = _photo_crop(
+                name, float(scale), (float(ox), float(oy)), (b[0] - a[0]) / w, (pw, ph)
+            )
             wall[a[1] + 2 : a[1] + 2 + ph, a[0] + 2 : a[0] + 2 + pw] = crop
         x += w + 0.5
 
@@ -243,7 +256,13 @@ class TextureCache:
         self.items: OrderedDict[tuple[tuple[int, ...], int, float, float], U8] = OrderedDict()
 
     def get(
-        self, seed: tuple[int, ...], width_m: float, height_m: float, front: bool, urban: bool, level: int
+        self,
+        seed: tuple[int, ...],
+        width_m: float,
+        height_m: float,
+        front: bool,
+        urban: bool,
+        level: int,
     ) -> U8:
         key = (seed, level, width_m, height_m)
         tex = self.items.get(key)

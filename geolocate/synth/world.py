@@ -35,9 +35,7 @@ class _Walls:
     facades: list[tuple[float, float, float, float, float, float, int, int, bool]] = field(
         default_factory=list
     )
-    buildings: list[tuple[float, float, float, float, float, float]] = field(
-        default_factory=list
-    )
+    buildings: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
 
     def box(
         self,
@@ -52,7 +50,7 @@ class _Walls:
         out = np.array([along[1], -along[0]])
         b = len(self.buildings)
         angle = math.degrees(math.atan2(along[0], along[1]))
-        self.buildings.append((*(float(v) for v in centre), width, depth, height, angle))
+        self.buildings.append((float(centre[0]), float(centre[1]), width, depth, height, angle))
         faces = {
             FRONT: (out, width, centre + out * depth / 2),
             BACK: (-out, width, centre - out * depth / 2),
@@ -62,7 +60,9 @@ class _Walls:
                 self._face(mid, normal, w, height, b, kind, urban)
         if SIDE in walls:
             for sign in (-1.0, 1.0):
-                self._face(centre + sign * along * width / 2, sign * along, depth, height, b, SIDE, urban)
+                self._face(
+                    centre + sign * along * width / 2, sign * along, depth, height, b, SIDE, urban
+                )
 
     def _face(
         self,
@@ -77,7 +77,17 @@ class _Walls:
         u = np.array([-normal[1], normal[0]])
         p0 = mid - u * width / 2
         self.facades.append(
-            (float(p0[0]), float(p0[1]), float(u[0]), float(u[1]), width, height, building, kind, urban)
+            (
+                float(p0[0]),
+                float(p0[1]),
+                float(u[0]),
+                float(u[1]),
+                width,
+                height,
+                building,
+                kind,
+                urban,
+            )
         )
 
 
@@ -128,7 +138,10 @@ class World:
             return np.round(a, 3).tolist()  # type: ignore[no-any-return]
 
         clat, clon = to_latlon(
-            lat0, lon0, np.array([c.x for c in self.layout.cores]), np.array([c.y for c in self.layout.cores])
+            lat0,
+            lon0,
+            np.array([c.x for c in self.layout.cores]),
+            np.array([c.y for c in self.layout.cores]),
         )
         return {
             "origin": {"lat": lat0, "lon": lon0},
@@ -154,7 +167,17 @@ class World:
                 "rows": r(self.buildings),
             },
             "facades": {
-                "columns": ["x0", "y0", "ux", "uy", "width", "height", "building", "kind", "template"],
+                "columns": [
+                    "x0",
+                    "y0",
+                    "ux",
+                    "uy",
+                    "width",
+                    "height",
+                    "building",
+                    "kind",
+                    "template",
+                ],
                 "kinds": {"0": "front", "1": "side", "2": "back"},
                 "rows": [
                     [*row[:6], int(b), int(k), int(t)]
@@ -187,7 +210,12 @@ def _urban_blocks(rng: np.random.Generator, layout: Layout, walls: _Walls) -> No
                 tall = 8.0 + 24.0 * math.exp(-((dist / (core.radius + s)) ** 2) * 2.5)
                 # (outward normal, along-side axis, side start, side end) for N, S, E, W rows;
                 # east and west rows stop short of the corners the north and south rows hold.
-                for out, lo, hi in ((ey, -h, h), (-ey, -h, h), (ex, -h + depth, h - depth), (-ex, -h + depth, h - depth)):
+                for out, lo, hi in (
+                    (ey, -h, h),
+                    (-ey, -h, h),
+                    (ex, -h + depth, h - depth),
+                    (-ex, -h + depth, h - depth),
+                ):
                     along = np.array([-out[1], out[0]])
                     t = lo
                     while hi - t > 4.0:
@@ -214,11 +242,19 @@ def _rural_houses(rng: np.random.Generator, layout: Layout, walls: _Walls) -> No
                 w, d = float(rng.uniform(8.0, 14.0)), float(rng.uniform(7.0, 11.0))
                 centre = on_road + out * (float(rng.uniform(7.0, 18.0)) + d / 2)
                 front_along = np.array([out[1], -out[0]])  # so that the front faces the road
-                walls.box(centre, front_along, (w, d, float(rng.uniform(4.5, 8.0))), (FRONT, SIDE, BACK), False)
+                walls.box(
+                    centre,
+                    front_along,
+                    (w, d, float(rng.uniform(4.5, 8.0))),
+                    (FRONT, SIDE, BACK),
+                    False,
+                )
                 s += float(rng.exponential(160.0)) + w + 10.0
 
 
-def make_world(seed: int, n_points: int, extent_m: float | None, origin: tuple[float, float]) -> World:
+def make_world(
+    seed: int, n_points: int, extent_m: float | None, origin: tuple[float, float]
+) -> World:
     """Layout plus buildings; a pure function of its arguments."""
     layout = make_layout(seed, n_points, extent_m)
     rng = np.random.default_rng([seed, 0xB11D])
@@ -228,7 +264,9 @@ def make_world(seed: int, n_points: int, extent_m: float | None, origin: tuple[f
     f = np.array(walls.facades, dtype=np.float64).reshape(-1, 9)
     kind = f[:, 7].astype(np.int64)
     template = np.where(
-        (kind == FRONT) & (rng.random(len(f)) < TEMPLATE_SHARE), rng.integers(0, N_TEMPLATES, len(f)), -1
+        (kind == FRONT) & (rng.random(len(f)) < TEMPLATE_SHARE),
+        rng.integers(0, N_TEMPLATES, len(f)),
+        -1,
     )
     return World(
         seed=seed,
