@@ -33,7 +33,8 @@ app = typer.Typer(
     "\b\n"
     "  geolocate db status                 bring up the catalogue, show its schema\n"
     "  geolocate ingest PHOTOS -c lund     photos with GPS into the catalogue\n"
-    "  geolocate features extract -c lund  features for images registered without",
+    "  geolocate features extract -c lund  features for images registered without\n"
+    "  geolocate synth city /tmp/city      render a synthetic test city",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
     pretty_exceptions_short=True,
@@ -86,10 +87,12 @@ def settings_of(ctx: typer.Context) -> Settings:
 
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
+from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
 app.command("ingest")(_ingest.ingest)
 app.add_typer(_ingest.features_app, name="features")
+app.add_typer(_synth.app, name="synth")
 
 
 def main() -> None:
