@@ -58,8 +58,9 @@ def load_gray(
         swapped = orientation in (5, 6, 7, 8)
         w, h = (img.height, img.width) if swapped else (img.width, img.height)
         scale = min(1.0, max_side / max(w, h))
-        if img.format == "JPEG" and scale < 1.0:
-            # DCT-domain downscaling by a power of two, never below the target size.
+        if img.format == "JPEG":
+            # Decode straight to gray, downscaled in the DCT domain by a power of two (never
+            # below the target size): much cheaper than decoding colour at full size.
             img.draft("L", (round(img.width * scale), round(img.height * scale)))
         try:
             img.load()
@@ -68,7 +69,9 @@ def load_gray(
             raise RejectedItem(reason, f"{path}: image data is {reason} ({exc})") from None
         except (ValueError, SyntaxError) as exc:
             raise RejectedItem("corrupt", f"{path}: image data is corrupt ({exc})") from None
-        gray = np.asarray(ImageOps.exif_transpose(img).convert("L"))
+        if orientation != 1:
+            img = ImageOps.exif_transpose(img)
+        gray = np.asarray(img if img.mode == "L" else img.convert("L"))
     long_side = max(gray.shape)
     if long_side > max_side:
         f = max_side / long_side
