@@ -6,17 +6,12 @@ in flight, and a re-run skips everything committed (by content hash).
 """
 
 import functools
-import multiprocessing
 import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import (
-    FIRST_COMPLETED,
     Future,
-    ProcessPoolExecutor,
     ThreadPoolExecutor,
-    as_completed,
-    wait,
 )
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,18 +19,9 @@ from typing import Any, TypeVar
 
 import numpy as np
 from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
     Progress,
-    ProgressColumn,
-    Task,
     TaskID,
-    TaskProgressColumn,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
 )
-from rich.text import Text
 from sqlalchemy import Connection, Engine, text
 
 from geolocate.errors import RejectedItem
@@ -50,9 +36,9 @@ from geolocate.ingest.worker import (
     Failed,
     Scanned,
     extract_item,
-    init_worker,
     scan_item,
 )
+from geolocate.parallel import Pool, progress_bar
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -140,8 +126,8 @@ def _run(
     # Positions only: the catalogue stores chunk k while this thread parses chunk k+1.
     registering: Future[None] | None = None
     with (
-        _Pool(workers) as pool,
-        _progress(options.progress) as progress,
+        Pool(workers) as pool,
+        progress_bar(options.progress) as progress,
         _ShardWriter(engine, data_dir) as writer,
         ThreadPoolExecutor(1) as background,
     ):
@@ -285,7 +271,7 @@ def _extract(
     scanned: list[Scanned],
     options: IngestOptions,
     summary: IngestSummary,
-    pool: "_Pool",
+    pool: Pool,
     advance: Callable[[int], object],
     failures: list[tuple[str, RejectedItem]],
 ) -> None:
@@ -384,62 +370,3 @@ def _commit(
     summary.duplicates += outcome.duplicates
     stored = set(outcome.stored)
     summary.features += sum(len(e.features) for e in batch if e.scanned.path in stored)
-
-
-class _Pool:
-    """Bounded parallel map over a process pool (inline when workers == 1)."""
-
-    def __init__(self, workers: int) -> None:
-        self.workers = workers
-        self._executor: ProcessPoolExecutor | None = None
-
-    def __enter__(self) -> "_Pool":
-        if self.workers > 1:
-            self._executor = ProcessPoolExecutor(
-                self.workers,
-                mp_context=multiprocessing.get_context("forkserver"),
-                initializer=init_worker,
-            )
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(cancel_futures=True)
-
-    def map(self, fn: Callable[..., R], items: Iterable[T], *args: Any) -> Iterator[R]:
-        """Results in completion order; at most a few tasks per worker are in flight."""
-        if self._executor is None:
-            init_worker()
-            for item in items:
-                yield fn(item, *args)
-            return
-        window = self.workers * 4
-        pending: set[Future[R]] = set()
-        for item in items:
-            pending.add(self._executor.submit(fn, item, *args))
-            if len(pending) >= window:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield future.result()
-        for future in as_completed(pending):
-            yield future.result()
-
-
-class _RateColumn(ProgressColumn):
-    def render(self, task: Task) -> Text:
-        speed = task.finished_speed or task.speed
-        return Text(f"{speed:6.1f}/s" if speed else "     -/s")
-
-
-def _progress(enabled: bool) -> Progress:
-    return Progress(
-        TextColumn("{task.description:22}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TaskProgressColumn(),
-        _RateColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        disable=not enabled,
-        transient=False,
-    )

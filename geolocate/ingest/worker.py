@@ -8,7 +8,6 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from geolocate.errors import RejectedItem
@@ -46,10 +45,6 @@ class ExtractOptions:
     max_side: int
     max_features: int
     max_pixels: int = DEFAULT_MAX_PIXELS
-
-
-def init_worker() -> None:
-    cv2.setNumThreads(1)  # parallelism comes from processes; threads would oversubscribe
 
 
 def file_sha256(path: Path) -> bytes:
