@@ -311,3 +311,11 @@ def test_a_collection_keeps_one_set_of_sift_settings(engine: Engine, tmp_path: P
     with pytest.raises(ConfigError, match="made with --max-side 512, --max-features 300"):
         ingest(engine, tmp_path, [tmp_path / "b"], options(max_side=1024))
     assert set(rows(engine)) == {"01.jpg"}
+
+
+def test_role_filter_takes_only_the_database_rows(engine: Engine, tmp_path: Path) -> None:
+    lund = shared_data() / "lund"
+    summary = ingest(engine, tmp_path, [lund / "manifest.csv"], options(role="db"))
+    expected = {n for n, row in manifest("lund").items() if row["role"] == "db"}
+    assert summary.ingested == len(expected) == 15
+    assert set(rows(engine)) == expected

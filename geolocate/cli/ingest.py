@@ -78,6 +78,10 @@ def ingest(
             "--allow-outside", help="Accept manifest paths outside the manifest's folder."
         ),
     ] = False,
+    role: Annotated[
+        str | None,
+        typer.Option("--role", help="Manifests: only rows whose role column is this (e.g. db)."),
+    ] = None,
     report: Annotated[
         bool, typer.Option("--report", help="List the collection's stored failures and exit.")
     ] = False,
@@ -118,6 +122,7 @@ def ingest(
         max_pixels=max_pixels,
         batch_size=batch_size,
         allow_outside=allow_outside,
+        role=role,
         progress=not quiet and not as_json,
     )
     summary = run_ingest(engine, settings.data_dir, sources, options)

@@ -60,6 +60,7 @@ class IngestOptions:
     max_pixels: int = DEFAULT_MAX_PIXELS
     batch_size: int = 64
     allow_outside: bool = False
+    role: str | None = None  # manifests: only rows whose role column has this value
     progress: bool = True
 
 
@@ -99,7 +100,7 @@ def ingest(
     engine: Engine, data_dir: Path, sources: list[Path], options: IngestOptions
 ) -> IngestSummary:
     """Ingest photos from folders and manifests into ``options.collection``."""
-    entries = scan(sources, allow_outside=options.allow_outside)
+    entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
     return _run(engine, data_dir, entries, count_entries(sources), options)
 
 

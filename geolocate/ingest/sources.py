@@ -39,7 +39,9 @@ class BadRow:
     error: RejectedItem
 
 
-def scan(sources: list[Path], *, allow_outside: bool = False) -> Iterator[Item | BadRow]:
+def scan(
+    sources: list[Path], *, allow_outside: bool = False, role: str | None = None
+) -> Iterator[Item | BadRow]:
     """Items of every source, streamed in a deterministic order.
 
     A path listed twice is not filtered here (that would hold every path in memory); the
@@ -49,7 +51,7 @@ def scan(sources: list[Path], *, allow_outside: bool = False) -> Iterator[Item |
         if source.is_dir():
             yield from _folder(source)
         elif source.is_file() and source.suffix.lower() == ".csv":
-            yield from _manifest(source, allow_outside)
+            yield from _manifest(source, allow_outside, role)
         elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
             yield Item(path=str(source.resolve()))
         else:
@@ -83,7 +85,7 @@ def _number(row: dict[str, str], column: str, line: int, manifest: Path) -> floa
     return value
 
 
-def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
+def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator[Item | BadRow]:
     base = str(manifest.parent.resolve())
     base_prefix = base.rstrip(os.sep) + os.sep
     with open(manifest, newline="", encoding="utf-8-sig") as handle:
@@ -95,9 +97,15 @@ def _manifest(manifest: Path, allow_outside: bool) -> Iterator[Item | BadRow]:
                 f"{manifest}: header lacks column(s) {', '.join(missing)}: "
                 "expected path,lat,lon[,heading,alt_m]"
             )
+        if role is not None and "role" not in header:
+            raise ConfigError(
+                f"{manifest}: --role {role} given but the manifest has no role column"
+            )
         reader.fieldnames = header
         for row in reader:
             line = reader.line_num
+            if role is not None and (row.get("role") or "").strip() != role:
+                continue
             name = (row.get("path") or "").strip()
             try:
                 if any(row.get(c) is None for c in REQUIRED_COLUMNS) or not name:
