@@ -40,3 +40,21 @@ class DatabaseUnreachable(GeolocateError):
 
 class SchemaError(GeolocateError):
     """The catalogue schema is missing, behind, ahead of, or drifted from this version."""
+
+
+class CollectionNotFound(GeolocateError):
+    """No collection has the name given."""
+
+
+class EmptyCollection(GeolocateError):
+    """The collection has no images (with positions) to work on."""
+
+
+class CellSetMissing(GeolocateError):
+    """An operation needs cells, but the collection has no cell set yet."""
+
+
+class CellBuildBusy(GeolocateError):
+    """Another cells build or update of the same collection is running."""
+
+    exit_code = 3
