@@ -30,7 +30,8 @@ app = typer.Typer(
     name="geolocate",
     help="Tell where a photo was taken by matching it against geotagged photos.\n\n"
     "Command groups, one example each:\n\n"
-    "  geolocate db status        bring up the catalogue and show its schema revision",
+    "  geolocate db status        bring up the catalogue and show its schema revision\n\n"
+    "  geolocate cells build -c lund   split a collection into overlapping circular cells",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
     rich_markup_mode=None,
@@ -80,9 +81,11 @@ def settings_of(ctx: typer.Context) -> Settings:
     return settings
 
 
+from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402  (registers the group on app)
 
 app.add_typer(_db.app, name="db")
+app.add_typer(_cells.app, name="cells")
 
 
 def main() -> None:

@@ -1,0 +1,231 @@
+"""Cell set versions: find the collection, take its build lock, publish a new version.
+
+Every build or update writes a new version of a collection's cells in one transaction
+(the *publishing* transaction). A build first takes an advisory lock on the collection, so
+a second build of the same collection is refused at once instead of racing; readers keep
+seeing the previous version until the new one commits. Cells are
+immutable: a version lists its cells in ``cell_set_cells``, and an update shares the
+cells it did not change with the version it started from.
+"""
+
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import psycopg
+from sqlalchemy import Connection
+
+from geolocate.cells.points import DB, Circle, driver
+from geolocate.errors import CellBuildBusy, CellSetMissing, CollectionNotFound
+
+LOCK_CLASS = (
+    0x63656C6C  # 'cell': the first key of the advisory lock, the collection id is the second
+)
+CIRCLE_SEGMENTS = 16
+"""Quarter-circle segments of the display polygon (its vertices include the 4 extremes)."""
+
+
+@dataclass(frozen=True)
+class CollectionRef:
+    id: int
+    name: str
+    srid: int
+
+
+@dataclass(frozen=True)
+class SetRef:
+    id: int
+    version: int
+    scheme: str
+    params: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """A cell to be published: its geometry and where it came from."""
+
+    circle: Circle
+    depth: int
+    orientation: int
+    over_limit: bool = False
+
+
+def find_collection(conn: DB, name: str) -> CollectionRef:
+    raw = driver(conn)
+    row = raw.execute("SELECT id, name, srid FROM collections WHERE name = %s", (name,)).fetchone()
+    if row is None:
+        known = [r[0] for r in raw.execute("SELECT name FROM collections ORDER BY name LIMIT 11")]
+        hint = (
+            "known: " + ", ".join(known[:10]) + (", ..." if len(known) > 10 else "")
+            if known
+            else "there are no collections yet"
+        )
+        raise CollectionNotFound(f"collection '{name}' does not exist ({hint})")
+    return CollectionRef(int(row[0]), str(row[1]), int(row[2]))
+
+
+@contextmanager
+def build_lock(conn: Connection, collection: CollectionRef) -> Iterator["psycopg.Connection[Any]"]:
+    """Hold the build lock of ``collection`` (or raise CellBuildBusy); yields the psycopg
+    connection in autocommit mode, for the caller to open the publishing transaction on.
+
+    The lock is a session-level advisory lock, released on exit (or when the connection
+    dies with a killed build), rather than a transaction one: a transaction held open
+    through the whole split would stop VACUUM from marking the staged positions visible,
+    and every index-only scan of the split would turn into heap fetches.
+    """
+    raw = driver(conn)
+    raw.rollback()  # end whatever the look-ups began; the lock is held outside transactions
+    raw.autocommit = True
+    try:
+        got = raw.execute(
+            "SELECT pg_try_advisory_lock(%s, %s)", (LOCK_CLASS, collection.id)
+        ).fetchone()
+        if not (got is not None and got[0]):
+            raise CellBuildBusy(busy_message(raw, collection))
+        try:
+            yield raw
+        finally:
+            raw.execute("SELECT pg_advisory_unlock(%s, %s)", (LOCK_CLASS, collection.id))
+    finally:
+        raw.autocommit = False
+
+
+def busy_message(raw: "psycopg.Connection[Any]", collection: CollectionRef) -> str:
+    holder = raw.execute(
+        "SELECT a.pid, a.backend_start FROM pg_locks l JOIN pg_stat_activity a ON a.pid = l.pid "
+        "WHERE l.locktype = 'advisory' AND l.classid = %s::oid AND l.objid = %s::oid "
+        "AND l.granted LIMIT 1",
+        (LOCK_CLASS, collection.id),
+    ).fetchone()
+    who = (
+        f" (PostgreSQL pid {holder[0]}, connected {holder[1]:%Y-%m-%d %H:%M:%S})" if holder else ""
+    )
+    return (
+        f"another cells build or update of collection '{collection.name}' is running{who}: "
+        "wait for it to finish, then run this again"
+    )
+
+
+def current_set(conn: DB, collection: CollectionRef) -> SetRef | None:
+    row = (
+        driver(conn)
+        .execute(
+            "SELECT id, version, scheme, params FROM cell_sets WHERE collection_id = %s "
+            "ORDER BY version DESC LIMIT 1",
+            (collection.id,),
+        )
+        .fetchone()
+    )
+    if row is None:
+        return None
+    return SetRef(int(row[0]), int(row[1]), str(row[2]), dict(row[3]))
+
+
+def require_set(conn: DB, collection: CollectionRef) -> SetRef:
+    found = current_set(conn, collection)
+    if found is None:
+        raise CellSetMissing(
+            f"collection '{collection.name}' has no cells yet: run "
+            f"`geolocate cells build --collection {collection.name}` first"
+        )
+    return found
+
+
+def reserve_ids(conn: DB, n: int) -> list[int]:
+    """``n`` fresh cells.id values (the identity sequence; gaps are harmless)."""
+    if n <= 0:
+        return []
+    rows = driver(conn).execute(
+        "SELECT nextval(pg_get_serial_sequence('cells', 'id')) FROM generate_series(1, %s)",
+        (n,),
+    )
+    return [int(r[0]) for r in rows]
+
+
+def publish(
+    conn: DB,
+    collection: CollectionRef,
+    *,
+    scheme: str,
+    params: dict[str, Any],
+    leaves: list[Leaf],
+    results: str,
+    based_on: SetRef | None = None,
+    carried: list[int] | None = None,
+    n_images: int,
+) -> SetRef:
+    """Write a new version: ``leaves`` (members from ``results``) plus ``carried`` cells.
+
+    ``n_images`` is how many images the version covers (the caller knows: a build covers
+    every staged position by construction).
+
+    Runs in the caller's (publishing) transaction; nothing is visible before it commits.
+    """
+    raw = driver(conn)
+    version_row = raw.execute(
+        "SELECT coalesce(max(version), 0) + 1 FROM cell_sets WHERE collection_id = %s",
+        (collection.id,),
+    ).fetchone()
+    assert version_row is not None
+    version = int(version_row[0])
+    set_row = raw.execute(
+        "INSERT INTO cell_sets (collection_id, version, scheme, params, based_on_id, n_cells, "
+        "n_images) VALUES (%s, %s, %s, %s::jsonb, %s, 0, 0) RETURNING id",
+        (
+            collection.id,
+            version,
+            scheme,
+            json.dumps(params),
+            based_on.id if based_on else None,
+        ),
+    ).fetchone()
+    assert set_row is not None
+    set_id = int(set_row[0])
+    if leaves:
+        raw.execute(
+            "INSERT INTO cells (id, collection_id, first_set_id, scheme, depth, orientation, "
+            "centre, radius_m, circle, n_images, n_features, over_limit) "
+            "SELECT c.id, %(col)s, %(set)s, %(scheme)s, c.depth, c.orientation, "
+            "ST_SetSRID(ST_MakePoint(c.x, c.y), %(srid)s), c.r, "
+            "ST_Buffer(ST_SetSRID(ST_MakePoint(c.x, c.y), %(srid)s), c.r, %(segs)s), "
+            "r.n, r.f, c.over "
+            "FROM unnest(%(ids)s::int[], %(xs)s::float8[], %(ys)s::float8[], %(rs)s::float8[], "
+            "%(depths)s::int[], %(ors)s::int2[], %(overs)s::bool[]) "
+            "AS c(id, x, y, r, depth, orientation, over) "
+            f"JOIN {results} r ON r.id = c.id ORDER BY c.id",
+            {
+                "col": collection.id,
+                "set": set_id,
+                "scheme": scheme,
+                "srid": collection.srid,
+                "segs": f"quad_segs={CIRCLE_SEGMENTS}",
+                "ids": [leaf.circle.id for leaf in leaves],
+                "xs": [leaf.circle.x for leaf in leaves],
+                "ys": [leaf.circle.y for leaf in leaves],
+                "rs": [leaf.circle.radius for leaf in leaves],
+                "depths": [leaf.depth for leaf in leaves],
+                "ors": [leaf.orientation for leaf in leaves],
+                "overs": [leaf.over_limit for leaf in leaves],
+            },
+        )
+        raw.execute(
+            "INSERT INTO cell_member_lists (cell_id, image_ids) "
+            f"SELECT r.id, r.ids FROM {results} r JOIN cells c ON c.id = r.id "
+            "WHERE c.first_set_id = %s ORDER BY r.id",
+            (set_id,),
+        )
+    raw.execute(
+        "INSERT INTO cell_set_cells (set_id, cell_id) "
+        "SELECT %s, id FROM cells WHERE first_set_id = %s "
+        "UNION SELECT %s, unnest(%s::int[])",
+        (set_id, set_id, set_id, carried or []),
+    )
+    raw.execute(
+        "UPDATE cell_sets s SET n_images = %s, "
+        "n_cells = (SELECT count(*) FROM cell_set_cells WHERE set_id = s.id) WHERE s.id = %s",
+        (n_images, set_id),
+    )
+    return SetRef(set_id, version, scheme, params)

@@ -1,0 +1,335 @@
+"""The dynamic-radius divisive splitter (Section 4 of the paper), driven from Python.
+
+Python keeps only the frontier of the split tree (a few thousand centres per level) and
+the registry of cells generated so far; every membership question is answered in SQL
+(:mod:`geolocate.cells.points`). The tree is grown level by level: all cells of one depth
+share one radius, so a level is one batch of circle queries. The paper splits "any" cell
+over n_max in any order; the cells kept do not depend on that order (a cell's members are
+fixed by its circle, and a duplicate is recognised whenever it is generated), so the
+breadth-first order is as good as any and lets each level run as one batch.
+"""
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from sqlalchemy import Engine
+
+from geolocate.cells import sets
+from geolocate.cells.geometry import (
+    CellRegistry,
+    child_centres,
+    child_radius,
+    covered_radius,
+    other_orientation,
+)
+from geolocate.cells.points import (
+    Circle,
+    Scratch,
+    StagedPoints,
+    Workers,
+    drop_stale_scratch,
+    scratch,
+)
+from geolocate.errors import ConfigError, EmptyCollection
+
+COUNTS = ("images", "features")
+MAX_DEPTH = 60
+ROOT_DIRECTIONS = 256
+
+
+@dataclass
+class LevelReport:
+    depth: int
+    radius_m: float
+    candidates: int
+    kept: int
+    split: int
+    seconds: float
+
+
+@dataclass
+class BuildReport:
+    """What a build or update did, for the CLI and the bench."""
+
+    collection: str
+    scheme: str
+    set_id: int
+    version: int
+    n_cells: int
+    n_images: int
+    min_radius_m: float
+    max_radius_m: float
+    max_depth: int
+    over_limit: list[int] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+    levels: list[LevelReport] = field(default_factory=list)
+    changed: dict[str, list[int]] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+Progress = Callable[[str], None]
+
+
+def validate(n_max: int, count: str, min_radius: float) -> None:
+    if n_max < 1:
+        raise ConfigError(f"--n-max must be at least 1, got {n_max}")
+    if count not in COUNTS:
+        raise ConfigError(f"--count must be one of {', '.join(COUNTS)}, got {count!r}")
+    if not min_radius > 0 or not math.isfinite(min_radius):
+        raise ConfigError(f"--min-radius must be a positive number of metres, got {min_radius}")
+
+
+def root_circle(raw: Any, table: str) -> tuple[float, float, float]:
+    """The smallest circle enclosing every staged position (PostGIS ST_MinimumBoundingRadius).
+
+    Running it on millions of points at once costs a ``ST_Collect`` of all of them; the
+    circle is fixed by a few hull points, so it is computed on candidates — the positions
+    nearest to far-away points in 256 directions — and then verified with one scan: any
+    position outside joins the candidates and the circle is recomputed (the smallest
+    circle of a subset that encloses all points is the smallest circle of all points).
+    """
+    x0, x1, y0, y1 = raw.execute(
+        f"SELECT min(p[0]), max(p[0]), min(p[1]), max(p[1]) FROM {table}"
+    ).fetchone()
+    mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+    far = 50.0 * max(x1 - x0, y1 - y0, 1.0)
+    cand = raw.execute(
+        "SELECT DISTINCT q.x, q.y FROM generate_series(0, %(k)s - 1) a, LATERAL ("
+        f"SELECT s.p[0] AS x, s.p[1] AS y FROM {table} s ORDER BY s.p <-> "
+        "point(%(mx)s + %(d)s * cos(2 * pi() * a / %(k)s), "
+        "%(my)s + %(d)s * sin(2 * pi() * a / %(k)s)) LIMIT 2) q",
+        {"k": ROOT_DIRECTIONS, "mx": mx, "my": my, "d": far},
+    ).fetchall()
+    points = [(float(x), float(y)) for x, y in cand]
+    for _ in range(50):
+        cx, cy, r = raw.execute(
+            "SELECT ST_X(m.center), ST_Y(m.center), m.radius FROM ST_MinimumBoundingRadius("
+            "ST_Collect(ARRAY(SELECT ST_MakePoint(x, y) FROM unnest(%s::float8[], "
+            "%s::float8[]) AS u(x, y)))) m",
+            ([p[0] for p in points], [p[1] for p in points]),
+        ).fetchone()
+        q = covered_radius(r)
+        outside = raw.execute(
+            f"SELECT s.p[0], s.p[1] FROM {table} s WHERE (s.p[0] - %(x)s) * (s.p[0] - %(x)s) "
+            "+ (s.p[1] - %(y)s) * (s.p[1] - %(y)s) > %(q2)s "
+            "ORDER BY (s.p[0] - %(x)s) * (s.p[0] - %(x)s) + (s.p[1] - %(y)s) * (s.p[1] - %(y)s) "
+            "DESC LIMIT 256",
+            {"x": cx, "y": cy, "q2": q * q},
+        ).fetchall()
+        if not outside:
+            return float(cx), float(cy), float(r)
+        points.extend((float(x), float(y)) for x, y in outside)
+    raise RuntimeError("the smallest enclosing circle did not converge")  # pragma: no cover
+
+
+def split(
+    conn: Any,
+    workers: Workers,
+    roots: list[tuple[float, float, float]],
+    *,
+    n_max: int,
+    count: str,
+    min_radius: float,
+    alternate: bool,
+    registry: CellRegistry | None = None,
+    start_depths: list[int] | None = None,
+    start_orientations: list[int] | None = None,
+    progress: Progress | None = None,
+) -> tuple[list[sets.Leaf], list[LevelReport]]:
+    """Grow the split tree from ``roots`` level by level; returns the cells kept.
+
+    ``registry`` holds cells generated before (an update passes the cells it keeps), so
+    that a child equal to one of them is not generated again. The member list of every
+    cell kept is written to the workers' results table.
+    """
+    registry = registry if registry is not None else CellRegistry()
+    depths = start_depths or [0] * len(roots)
+    orients = start_orientations or [0] * len(roots)
+    # Pending cells grouped by depth: all cells of a depth have the same radius in a build;
+    # an update can start from roots of several depths, so group by (depth, radius).
+    pending: dict[tuple[int, float], list[tuple[float, float, int]]] = {}
+    for (x, y, r), d, o in zip(roots, depths, orients, strict=True):
+        pending.setdefault((d, r), []).append((x, y, o))
+        registry.add(r, x, y)
+    cap = n_max + 1 if count == "images" else None
+    keep_upto = n_max if count == "images" else None
+    leaves: list[sets.Leaf] = []
+    levels: list[LevelReport] = []
+    while pending:
+        depth, radius = min(pending)
+        level = pending.pop((depth, radius))
+        if depth > MAX_DEPTH:
+            raise RuntimeError(f"split deeper than {MAX_DEPTH} levels")  # pragma: no cover
+        started = time.perf_counter()
+        ids = sets.reserve_ids(conn, len(level))
+        circles = [Circle(x, y, radius, i) for (x, y, _), i in zip(level, ids, strict=True)]
+        counts = workers.count(circles, cap=cap, keep_upto=keep_upto)
+        r_child = child_radius(radius)
+        full_lists: list[Circle] = []
+        kept = n_split = 0
+        for circle, (_, _, orientation), (n, f) in zip(circles, level, counts, strict=True):
+            if n == 0:
+                continue  # empty cells are dropped
+            size = n if count == "images" else f
+            if size <= n_max or r_child < min_radius:
+                over = size > n_max
+                leaves.append(sets.Leaf(circle, depth, orientation, over_limit=over))
+                kept += 1
+                if keep_upto is None or over:
+                    full_lists.append(circle)
+                continue
+            n_split += 1
+            child_orientation = other_orientation(orientation) if alternate else orientation
+            for cx, cy in child_centres(circle.x, circle.y, radius, orientation):
+                if registry.contains(r_child, cx, cy):
+                    continue  # equal to a cell generated before: never stored twice
+                registry.add(r_child, cx, cy)
+                pending.setdefault((depth + 1, r_child), []).append((cx, cy, child_orientation))
+        workers.keep(full_lists)
+        report = LevelReport(
+            depth, radius, len(circles), kept, n_split, time.perf_counter() - started
+        )
+        levels.append(report)
+        if progress:
+            progress(
+                f"depth {depth}: radius {radius:,.0f} m, {len(circles)} cells, "
+                f"{kept} kept, {n_split} split ({report.seconds:.1f} s)"
+            )
+    return leaves, levels
+
+
+def build_dynamic(
+    engine: Engine,
+    collection: str,
+    *,
+    n_max: int,
+    count: str = "images",
+    min_radius: float = 25.0,
+    alternate: bool = True,
+    workers: int = 2,
+    progress: Progress | None = None,
+) -> BuildReport:
+    """Build a new dynamic cell set of ``collection`` (one transaction, refused if busy)."""
+    validate(n_max, count, min_radius)
+    t0 = time.perf_counter()
+    seconds: dict[str, float] = {}
+    with engine.connect() as conn:
+        col = sets.find_collection(conn, collection)
+        with sets.build_lock(conn, col) as pub:
+            drop_stale_scratch(pub, col.id)
+            with scratch(engine, col.id, staged=True) as tmp:
+                assert tmp.points is not None
+                seconds["stage"] = time.perf_counter() - t0
+                published, leaves, levels = _split_staged(
+                    engine,
+                    pub,
+                    col,
+                    tmp,
+                    n_max,
+                    count,
+                    min_radius,
+                    alternate,
+                    workers,
+                    seconds,
+                    progress,
+                )
+    seconds["total"] = time.perf_counter() - t0
+    return report_of(col.name, published, tmp.n_points, leaves, levels, seconds)
+
+
+def _split_staged(
+    engine: Engine,
+    pub: Any,
+    col: sets.CollectionRef,
+    tmp: Scratch,
+    n_max: int,
+    count: str,
+    min_radius: float,
+    alternate: bool,
+    workers: int,
+    seconds: dict[str, float],
+    progress: Progress | None,
+) -> tuple[sets.SetRef, list[sets.Leaf], list[LevelReport]]:
+    assert tmp.points is not None
+    if tmp.n_points == 0:
+        raise EmptyCollection(
+            f"collection '{col.name}' has no images: ingest some, then build its cells"
+        )
+    if count == "features":
+        has = pub.execute(f"SELECT bool_or(nf > 0) FROM {tmp.points}").fetchone()
+        if not (has and has[0]):
+            raise EmptyCollection(
+                f"no image of collection '{col.name}' has features yet: extract them "
+                "first, or count images (--count images)"
+            )
+    t = time.perf_counter()
+    root = root_circle(pub, tmp.points)
+    seconds["root"] = time.perf_counter() - t
+    if progress:
+        progress(f"{tmp.n_points:,} positions staged; root circle radius {root[2]:,.0f} m")
+    t = time.perf_counter()
+    pool = Workers(engine, StagedPoints(tmp.points), tmp.results, workers)
+    try:
+        leaves, levels = split(
+            pub,
+            pool,
+            [root],
+            n_max=n_max,
+            count=count,
+            min_radius=min_radius,
+            alternate=alternate,
+            progress=progress,
+        )
+    finally:
+        pool.close()
+    seconds["split"] = time.perf_counter() - t
+    t = time.perf_counter()
+    params = {
+        "n_max": n_max,
+        "count": count,
+        "min_radius_m": min_radius,
+        "alternate": alternate,
+        "root": {"x": root[0], "y": root[1], "radius_m": root[2]},
+    }
+    with pub.transaction():  # the publishing transaction
+        published = sets.publish(
+            pub,
+            col,
+            scheme="dynamic",
+            params=params,
+            leaves=leaves,
+            results=tmp.results,
+            n_images=tmp.n_points,
+        )
+    seconds["publish"] = time.perf_counter() - t
+    return published, leaves, levels
+
+
+def report_of(
+    name: str,
+    published: sets.SetRef,
+    n_images: int,
+    leaves: list[sets.Leaf],
+    levels: list[LevelReport],
+    seconds: dict[str, float],
+) -> BuildReport:
+    radii = [leaf.circle.radius for leaf in leaves] or [0.0]
+    return BuildReport(
+        collection=name,
+        scheme=published.scheme,
+        set_id=published.id,
+        version=published.version,
+        n_cells=len(leaves),
+        n_images=n_images,
+        min_radius_m=min(radii),
+        max_radius_m=max(radii),
+        max_depth=max((leaf.depth for leaf in leaves), default=0),
+        over_limit=[leaf.circle.id for leaf in leaves if leaf.over_limit],
+        seconds=seconds,
+        levels=levels,
+    )
