@@ -21,7 +21,7 @@ from geolocate.cells.geometry import (
     reference_split,
 )
 
-RHO_1 = 2 * math.pi / (math.pi + 2)  # ρ after one split: 1.2220
+RHO_1 = 2 * math.pi / (math.pi + 2)  # rho after one split: 1.2220
 
 
 def root_of(engine: Engine, collection: int) -> tuple[float, float, float]:

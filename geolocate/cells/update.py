@@ -39,9 +39,8 @@ def update(engine: Engine, collection: str, *, progress: Progress | None = None)
     t0 = time.perf_counter()
     with engine.connect() as conn:
         col = sets.find_collection(conn, collection)
-        current = sets.require_set(conn, col)
         with sets.build_lock(conn, col) as pub:
-            current = sets.require_set(pub, col)  # again, under the lock
+            current = sets.require_set(pub, col)
             drop_stale_scratch(pub, col.id)
             with make_scratch(engine, col.id, staged=False) as tmp:
                 result = _update(engine, pub, col, current, tmp.results, progress)
@@ -59,12 +58,13 @@ def _update(
 ) -> BuildReport:
     new_table = results.replace("_results_", "_new_")
     pub.execute(
-        f"CREATE UNLOGGED TABLE {new_table} AS SELECT i.id, ST_X(i.geom) AS x, ST_Y(i.geom) AS y "
-        f"FROM images i WHERE i.collection_id = %s AND i.{USABLE} AND i.geom IS NOT NULL "
-        "EXCEPT SELECT u.id, NULL, NULL FROM cell_set_cells sc "
+        f"CREATE UNLOGGED TABLE {new_table} AS WITH n AS ("
+        f"SELECT id FROM images WHERE collection_id = %(c)s AND {USABLE} AND geom IS NOT NULL "
+        "EXCEPT SELECT u.id FROM cell_set_cells sc "
         "JOIN cell_member_lists m ON m.cell_id = sc.cell_id, unnest(m.image_ids) AS u(id) "
-        "WHERE sc.set_id = %s",
-        (col.id, current.id),
+        "WHERE sc.set_id = %(s)s) "
+        "SELECT i.id, ST_X(i.geom) AS x, ST_Y(i.geom) AS y FROM images i JOIN n ON n.id = i.id",
+        {"c": col.id, "s": current.id},
     )
     try:
         return _fold_in(engine, pub, col, current, results, new_table, progress)

@@ -1,0 +1,109 @@
+"""`geolocate cells` on the command line: bad input, stats, plots and export."""
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from cells_helpers import add_collection, add_positions, clustered, uniform_disc
+from sqlalchemy import Engine
+from sqlalchemy.engine import URL
+from typer.testing import CliRunner
+
+from geolocate.cli import app
+
+runner = CliRunner()
+
+
+def cells(url: URL, *args: str) -> "object":
+    return runner.invoke(
+        app, ["--database-url", url.render_as_string(hide_password=False), "cells", *args]
+    )
+
+
+def one_line_error(result: object, *fragments: str) -> None:
+    assert result.exit_code != 0, result.output  # type: ignore[attr-defined]
+    lines = result.output.strip().splitlines()  # type: ignore[attr-defined]
+    assert len(lines) == 1, result.output  # type: ignore[attr-defined]
+    assert lines[0].startswith("error:") and "Traceback" not in lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["build", "-c", "nowhere"], ["collection 'nowhere' does not exist", "known: empty, full"]),
+        (["build", "-c", "empty"], ["collection 'empty' has no images"]),
+        (["build", "-c", "full", "--n-max", "0"], ["--n-max must be at least 1"]),
+        (["build", "-c", "full", "--n-max", "-5"], ["--n-max must be at least 1"]),
+        (["build", "-c", "full", "--scheme", "fixed", "--radius", "0"], ["--radius must be"]),
+        (["build", "-c", "full", "--scheme", "fixed", "--radius", "-3"], ["--radius must be"]),
+        (["build", "-c", "full", "--scheme", "fixed"], ["needs --radius"]),
+        (
+            ["build", "-c", "full", "--scheme", "fixed", "--radius", "10", "--spacing", "50"],
+            ["would leave gaps"],
+        ),
+        (["build", "-c", "full", "--scheme", "grid"], ["--scheme must be dynamic or fixed"]),
+        (["build", "-c", "full", "--min-radius", "0"], ["--min-radius must be"]),
+        (["build", "-c", "full", "--count", "features"], ["has features yet"]),
+        (["update", "-c", "full"], ["has no cells yet"]),
+        (["update", "-c", "nowhere"], ["does not exist"]),
+        (["stats"], ["no collection has cells yet"]),
+        (["export", "--format", "shp"], ["--format must be one of geojson, json"]),
+    ],
+)
+def test_bad_input_is_one_line(
+    engine: Engine, db_url: URL, args: list[str], fragments: list[str]
+) -> None:
+    col = add_collection(engine, "full")
+    add_collection(engine, "empty")
+    add_positions(engine, col, *clustered(300, seed=1))
+    one_line_error(cells(db_url, *args), *fragments)
+
+
+def test_build_stats_plot_and_export(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    col = add_collection(engine, "disc")
+    add_positions(engine, col, *uniform_disc(2000, 5000.0))
+    built = cells(db_url, "build", "-c", "disc", "--n-max", "1000", "--min-radius", "1", "--json")
+    assert built.exit_code == 0, built.output
+    report = json.loads(built.stdout)
+    assert report["n_cells"] == 4 and report["version"] == 1
+
+    result = cells(db_url, "stats", "--json", "--plot", str(tmp_path / "plots"))
+    assert result.exit_code == 0, result.output
+    stats = json.loads(result.stdout)
+    assert stats["n_cells"] == 4
+    assert stats["rho"] == pytest.approx(2 * math.pi / (math.pi + 2), rel=1e-9)
+    assert stats["radius_m"]["min"] == stats["radius_m"]["max"]
+    assert sum(stats["size_histogram"]["counts"]) == 4
+    for name in ("cell_sizes.png", "cell_map.png"):
+        png = tmp_path / "plots" / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+
+    text = cells(db_url, "stats")
+    assert text.exit_code == 0 and "rho = 1.2220" in text.output
+
+    geojson = cells(db_url, "export", "--format", "geojson", "-o", str(tmp_path / "c.geojson"))
+    assert geojson.exit_code == 0, geojson.output
+    fc = json.loads((tmp_path / "c.geojson").read_text())
+    assert fc["type"] == "FeatureCollection" and len(fc["features"]) == 4
+    feature = fc["features"][0]
+    assert feature["geometry"]["type"] == "Polygon"
+    lon, lat = feature["geometry"]["coordinates"][0][0]
+    assert 14 < lon < 16 and 55 < lat < 57
+    assert {"cell_id", "radius_m", "n_images", "depth", "orientation"} <= set(feature["properties"])
+
+    records = json.loads(cells(db_url, "export", "--format", "json").stdout)
+    assert len(records) == 4 and records[0]["srid"] == 32633
+    assert records[0]["radius_m"] == pytest.approx(stats["radius_m"]["min"])
+
+
+def test_update_and_fixed_from_the_cli(engine: Engine, db_url: URL) -> None:
+    col = add_collection(engine, "c")
+    add_positions(engine, col, *clustered(500, seed=2))
+    assert cells(db_url, "build", "-c", "c", "--scheme", "fixed", "--radius", "3000").exit_code == 0
+    add_positions(engine, col, *clustered(20, seed=3), prefix="n")
+    result = cells(db_url, "update", "-c", "c")
+    assert result.exit_code == 0, result.output
+    assert "version 2" in result.output and "rebuild the indexes of cells" in result.output
