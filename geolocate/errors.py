@@ -56,3 +56,21 @@ class RejectedItem(GeolocateError):
     def __reduce__(self) -> tuple[type["RejectedItem"], tuple[str, str]]:
         # Crosses process-pool boundaries intact.
         return (type(self), (self.reason, str(self)))
+
+
+class CollectionNotFound(GeolocateError):
+    """No collection has the name given."""
+
+
+class EmptyCollection(GeolocateError):
+    """The collection has no images (with positions) to work on."""
+
+
+class CellSetMissing(GeolocateError):
+    """An operation needs cells, but the collection has no cell set yet."""
+
+
+class CellBuildBusy(GeolocateError):
+    """Another cells build or update of the same collection is running."""
+
+    exit_code = 3

@@ -3,14 +3,13 @@
 import cv2
 import numpy as np
 import pytest
+from photos import bomb, photo, truncated
 from PIL import Image
 
 from geolocate.errors import RejectedItem
 from geolocate.features.image import load_gray
 from geolocate.features.sift import FEATURE_DTYPE, extract
 from geolocate.features.store import CorruptShard, open_shard, write_shard
-
-from .photos import bomb, photo, truncated
 
 
 def test_sift_descriptors_are_bytes_in_disguise() -> None:

@@ -9,13 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from photos import bomb, copy_photos, manifest, photo, shared_data, truncated, with_gps
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
 from geolocate.features.store import open_shard
 from geolocate.ingest.pipeline import EXIT_SOME_FAILED, IngestOptions, extract_pending, ingest
-
-from .photos import bomb, copy_photos, manifest, photo, shared_data, truncated, with_gps
 
 FAST = {"max_side": 512, "max_features": 300, "progress": False}
 

@@ -7,14 +7,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from photos import shared_data
 
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index.flann import ROW_DTYPE, CorruptIndex, IndexParams, LoadedIndex, build
 from geolocate.query.match import MatchParams, match_cell
 from geolocate.query.pool import Estimate, Place, PoolParams, estimate, pool, rank
-
-from .photos import shared_data
 
 
 def metres(a: dict[str, str], b: dict[str, str]) -> float:
