@@ -74,3 +74,7 @@ class CellBuildBusy(GeolocateError):
     """Another cells build or update of the same collection is running."""
 
     exit_code = 3
+
+
+class NotReady(GeolocateError):
+    """An earlier step of the flow (ingest, cells, index) has not run yet; says which."""

@@ -248,3 +248,24 @@ class SchemaSqlFile(Base):
     name: Mapped[str] = mapped_column(Text, primary_key=True)
     sha256: Mapped[str] = mapped_column(String(64))
     applied_at: Mapped[datetime] = mapped_column(server_default=func.now())
+
+
+class CellIndex(Base):
+    """The index in service for a cell: its folder and the manifest its files must match."""
+
+    __tablename__ = "cell_indexes"
+
+    cell_id: Mapped[int] = mapped_column(
+        ForeignKey("cells.id", ondelete="CASCADE"), primary_key=True
+    )
+    backend: Mapped[str] = mapped_column(String(32))
+    params: Mapped[dict[str, Any]] = mapped_column(JSONB)
+    path: Mapped[str] = mapped_column(Text, comment="index folder, relative to the data folder")
+    manifest: Mapped[dict[str, Any]] = mapped_column(
+        JSONB, comment="sizes and sha256 of the index files, library versions"
+    )
+    n_features: Mapped[int] = mapped_column(BigInteger)
+    members_sha256: Mapped[str] = mapped_column(
+        String(64), comment="of the member image ids it was built from: a change makes it stale"
+    )
+    built_at: Mapped[datetime] = mapped_column(server_default=func.now())

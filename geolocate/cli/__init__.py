@@ -35,6 +35,8 @@ app = typer.Typer(
     "  geolocate ingest PHOTOS -c lund     photos with GPS into the catalogue\n"
     "  geolocate features extract -c lund  features for images registered without\n"
     "  geolocate cells build -c lund       split a collection into circular cells\n"
+    "  geolocate index build -c lund       a FLANN index per cell\n"
+    "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
     "  geolocate synth city /tmp/city      render a synthetic test city",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
@@ -89,12 +91,15 @@ def settings_of(ctx: typer.Context) -> Settings:
 from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
+from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
 app.command("ingest")(_ingest.ingest)
 app.add_typer(_ingest.features_app, name="features")
 app.add_typer(_cells.app, name="cells")
+app.add_typer(_query.index_app, name="index")
+app.command("query")(_query.query)
 app.add_typer(_synth.app, name="synth")
 
 

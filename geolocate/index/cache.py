@@ -37,5 +37,9 @@ class IndexCache:
         if index is not None:
             index.close()
 
+    def clear(self) -> None:
+        for key in list(self._items):
+            self.discard(key)
+
     def __len__(self) -> int:
         return len(self._items)

@@ -117,14 +117,17 @@ def _fundamental_inliers(
         return np.zeros(len(sel), dtype=bool)
     pq = np.stack([query["x"][q_idx[sel]], query["y"][q_idx[sel]]], axis=1).astype(np.float32)
     pd = np.stack([db["x"][sel], db["y"][sel]], axis=1).astype(np.float32)
-    _, mask = cv2.findFundamentalMat(
-        pq,
-        pd,
-        cv2.USAC_MAGSAC,
-        params.ransac_px,
-        params.ransac_confidence,
-        params.ransac_iterations,
-    )
+    try:
+        _, mask = cv2.findFundamentalMat(
+            pq,
+            pd,
+            cv2.USAC_MAGSAC,
+            params.ransac_px,
+            params.ransac_confidence,
+            params.ransac_iterations,
+        )
+    except cv2.error:  # USAC asserts on degenerate samples (e.g. all points on a line)
+        mask = None
     if mask is None:
         return np.zeros(len(sel), dtype=bool)
     return mask.ravel().astype(bool)

@@ -2,12 +2,13 @@
 
 An image found in several (overlapping) cells keeps its best score. Ranking is by RANSAC
 inliers. A raw inlier count is a weak certainty: unrelated photos of repeated textures
-(brick, crop rows) reach hundreds of inliers. So the confidence combines
-
-* strength: the top result's inliers against ``inlier_scale`` (1 - exp(-s / scale));
-* margin: how far the top result beats the best result that is geographically
-  inconsistent with it (further than ``consistent_m``) — two places scoring alike means
-  the photo does not tell them apart;
+(brick, crop rows) reach hundreds of inliers. So the confidence is the lead of the top
+result over its best *rival* — the best result geographically inconsistent with it (further
+than ``consistent_m``) — on the scale of chance agreement: 1 - exp(-(s_top - s_rival) /
+inlier_scale). Two places scoring alike give ~0 however high the scores (the photo does
+not tell them apart); a clear winner over no rival needs about 2 x ``inlier_scale``
+inliers for 0.85. ``margin`` ((s_top - s_rival) / s_top) and ``strength`` (the same curve
+on s_top alone) are reported beside it for diagnosis.
 
 and the position is the inlier-weighted mean of the top result and the results that agree
 with it (within ``consistent_m``).
@@ -108,7 +109,7 @@ def estimate(ranked: list[Ranked], params: PoolParams) -> Estimate:
     rival = max((r.inliers for r in ranked if metres(r) > params.consistent_m), default=0)
     strength = 1.0 - math.exp(-top.inliers / params.inlier_scale)
     margin = (top.inliers - rival) / top.inliers
-    confidence = round(strength * margin, 4)
+    confidence = round(1.0 - math.exp(-(top.inliers - rival) / params.inlier_scale), 4)
     weights = np.array([r.inliers for r in agree], dtype=float)
     lat = float(np.average([r.place.lat for r in agree], weights=weights))
     lon = float(np.average([r.place.lon for r in agree], weights=weights))

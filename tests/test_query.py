@@ -1,0 +1,213 @@
+"""Index build and localization end to end: real photos, real cells, real FLANN indexes."""
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+from photos import manifest, shared_data
+from sqlalchemy import Engine, text
+from sqlalchemy.engine import URL
+from typer.testing import CliRunner
+
+from geolocate.cli import app
+from geolocate.ingest.pipeline import IngestOptions, ingest
+
+runner = CliRunner()
+
+
+def cli(url: URL, data: Path, *args: str):  # type: ignore[no-untyped-def]
+    return runner.invoke(
+        app,
+        [
+            "--database-url",
+            url.render_as_string(hide_password=False),
+            "--data-dir",
+            str(data),
+            *args,
+        ],
+    )
+
+
+def metres(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    dx = (lon1 - lon2) * 111_320 * math.cos(math.radians(lat1))
+    return math.hypot((lat1 - lat2) * 111_320, dx)
+
+
+def prepared(engine: Engine, db_url: URL, data: Path, set_name: str, n_max: int) -> None:
+    """Ingest the set's db photos, split them into cells and index every cell."""
+    summary = ingest(
+        engine,
+        data,
+        [shared_data() / set_name / "manifest.csv"],
+        IngestOptions(collection=set_name, role="db", workers=2, progress=False),
+    )
+    assert summary.failures == []
+    built = cli(
+        db_url, data, "cells", "build", "-c", set_name, "--scheme", "dynamic", "--n-max", str(n_max)
+    )
+    assert built.exit_code == 0, built.output
+    indexed = cli(db_url, data, "index", "build", "-c", set_name, "--json")
+    assert indexed.exit_code == 0, indexed.output
+    assert all(r["status"] == "built" for r in json.loads(indexed.stdout))
+
+
+def queries(set_name: str) -> list[tuple[Path, dict[str, str]]]:
+    root = shared_data() / set_name
+    return [
+        (root / row["path"], row) for row in manifest(set_name).values() if row["role"] == "query"
+    ]
+
+
+def test_lund_queries_land_within_30_m(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    prepared(engine, db_url, tmp_path, "lund", n_max=6)
+    with engine.connect() as conn:
+        n_cells = conn.execute(text("SELECT count(*) FROM cell_stats")).scalar_one()
+    assert n_cells > 1  # several overlapping cells are searched and pooled
+    for photo, truth in queries("lund"):
+        result = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--json", "--explain")
+        assert result.exit_code == 0, result.output
+        answer = json.loads(result.stdout)
+        top = answer["results"][0]
+        assert metres(top["lat"], top["lon"], float(truth["lat"]), float(truth["lon"])) <= 30
+        assert answer["estimate"]["known"], answer["estimate"]
+        assert len(answer["explain"]["cells_searched"]) == n_cells
+
+
+def test_brighton_queries_land_within_80_m(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    prepared(engine, db_url, tmp_path, "brighton", n_max=6)
+    for photo, truth in queries("brighton"):
+        answer = json.loads(
+            cli(db_url, tmp_path, "query", str(photo), "-c", "brighton", "--json").stdout
+        )
+        top = answer["results"][0]
+        assert metres(top["lat"], top["lon"], float(truth["lat"]), float(truth["lon"])) <= 80
+
+
+def test_prior_selects_cells_and_filters_results(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    prepared(engine, db_url, tmp_path, "lund", n_max=4)
+    photo, truth = queries("lund")[0]
+    lat, lon = float(truth["lat"]), float(truth["lon"])
+    everything = json.loads(
+        cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--json", "--explain").stdout
+    )
+    near = json.loads(
+        cli(
+            db_url,
+            tmp_path,
+            "query",
+            str(photo),
+            "-c",
+            "lund",
+            "--json",
+            "--explain",
+            "--prior",
+            f"{lat},{lon},20",
+        ).stdout
+    )
+    searched = near["explain"]["cells_searched"]
+    assert 0 < len(searched) < len(everything["explain"]["cells_searched"])
+    with engine.connect() as conn:
+        outside = (
+            conn.execute(
+                text(
+                    "SELECT cell_id FROM cell_stats WHERE NOT ST_DWithin(centre, ST_Transform("
+                    "ST_SetSRID(ST_MakePoint(:lon, :lat), 4326), 32633), radius_m + 20)"
+                ),
+                {"lat": lat, "lon": lon},
+            )
+            .scalars()
+            .all()
+        )
+    assert outside and not set(outside) & set(searched)
+    for r in near["results"]:  # post-filter: every result inside the prior circle
+        assert metres(r["lat"], r["lon"], lat, lon) <= 20.5  # UTM vs local-plane metres
+    box = f"{lon - 0.0005},{lat - 0.0003},{lon + 0.0005},{lat + 0.0003}"
+    boxed = json.loads(
+        cli(
+            db_url, tmp_path, "query", str(photo), "-c", "lund", "--json", "--prior-bbox", box
+        ).stdout
+    )
+    assert boxed["results"]
+
+    far = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--prior", "48.85,2.35,1000")
+    assert far.exit_code == 0 and "covers no cell" in far.output
+
+
+def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    prepared(engine, db_url, tmp_path, "lund", n_max=100)
+    with engine.connect() as conn:
+        cell_id, path = conn.execute(text("SELECT cell_id, path FROM cell_indexes")).one()
+    target = tmp_path / path / "flann.idx"
+    raw = bytearray(target.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    target.write_bytes(bytes(raw))
+    photo, _ = queries("lund")[0]
+    result = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--json")
+    assert result.exit_code == 0, result.output
+    answer = json.loads(result.stdout)
+    assert any("does not match its checksum" in n and "rebuilt" in n for n in answer["notes"])
+    assert answer["results"]
+    with engine.connect() as conn:
+        new_path = conn.execute(
+            text("SELECT path FROM cell_indexes WHERE cell_id = :c"), {"c": cell_id}
+        ).scalar_one()
+    assert new_path != path and not (tmp_path / path).exists()
+
+    shutil.rmtree(tmp_path / new_path)  # a missing folder is stale: index build restores it
+    rebuilt = json.loads(cli(db_url, tmp_path, "index", "build", "-c", "lund", "--json").stdout)
+    assert [r["reason"] for r in rebuilt] == ["index folder missing"]
+    again = json.loads(cli(db_url, tmp_path, "index", "build", "-c", "lund", "--json").stdout)
+    assert again == []  # nothing stale
+
+
+def test_missing_steps_and_bad_input_are_one_line_errors(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    photo, _ = queries("lund")[0]
+    ingest(
+        engine,
+        tmp_path,
+        [shared_data() / "lund" / "manifest.csv"],
+        IngestOptions(collection="lund", role="db", workers=2, progress=False),
+    )
+    no_cells = cli(db_url, tmp_path, "query", str(photo), "-c", "lund")
+    assert no_cells.exit_code == 1 and "geolocate cells build" in no_cells.output
+    assert cli(db_url, tmp_path, "cells", "build", "-c", "lund", "--n-max", "100").exit_code == 0
+    no_index = cli(db_url, tmp_path, "query", str(photo), "-c", "lund")
+    assert no_index.exit_code == 1 and "geolocate index build" in no_index.output
+    assert cli(db_url, tmp_path, "index", "build", "-c", "lund").exit_code == 0
+    bad_prior = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--prior", "55.7,13.2")
+    assert bad_prior.exit_code == 2 and "LAT,LON,RADIUS_M" in bad_prior.output
+    not_photo = tmp_path / "notes.jpg"
+    not_photo.write_text("hello")
+    bad_photo = cli(db_url, tmp_path, "query", str(not_photo), "-c", "lund")
+    assert bad_photo.exit_code == 1 and "not an image" in bad_photo.output
+
+
+def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    prepared(engine, db_url, tmp_path, "lund", n_max=100)
+    folder = tmp_path / "q"
+    folder.mkdir()
+    for photo, _ in queries("lund")[:3]:
+        shutil.copyfile(photo, folder / photo.name)
+    (folder / "broken.jpg").write_bytes(b"")
+    result = cli(
+        db_url,
+        tmp_path,
+        "query",
+        "--batch",
+        str(folder),
+        "-c",
+        "lund",
+        "--json",
+        "--save-matches",
+        str(tmp_path / "png"),
+    )
+    assert result.exit_code == 3  # one photo failed, the rest answered
+    lines = [json.loads(line) for line in result.stdout.splitlines()]
+    assert len(lines) == 4 and sum("error" in line for line in lines) == 1
+    pngs = sorted((tmp_path / "png").glob("*.png"))
+    assert len(pngs) == 3 and all(p.stat().st_size > 10_000 for p in pngs)
