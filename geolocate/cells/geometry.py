@@ -112,6 +112,11 @@ class _Points:
         self.y = np.ascontiguousarray(y, dtype=np.float64)
         self.tree = cKDTree(np.column_stack([self.x, self.y]), balanced_tree=False)
 
+    def count(self, cx: float, cy: float, radius: float) -> int:
+        """The kd-tree's own count (its distance test; may differ from the exact test in
+        the last bit, which only the bench's fast mode accepts)."""
+        return int(self.tree.query_ball_point((cx, cy), covered_radius(radius), return_length=True))
+
     def members(self, cx: float, cy: float, radius: float) -> NDArray[np.int64]:
         reach = covered_radius(radius)
         # Candidates from the tree with a margin, then the exact test every splitter shares.
@@ -133,24 +138,33 @@ def reference_split(
     alternate: bool = True,
     order: str = "bfs",
     seed: int = 0,
-    keep_members: bool = True,
+    exact_counts: bool = True,
 ) -> list[RefCell]:
     """Split ``root`` = (x, y, radius) by the paper's rules, all in memory.
 
     ``order`` picks which pending cell is split next: ``bfs`` (level by level, as the SQL
     splitter does), ``dfs`` (newest first) or ``random`` — the resulting cells must not
-    depend on it. Returns the cells kept (those not split), sorted by depth and centre.
+    depend on it. Returns the cells kept (those not split), sorted by depth and centre,
+    with their members. ``exact_counts=False`` (images only) decides splits from the
+    kd-tree's counts and lists members only for the cells kept — the fast mode the bench
+    times; the tests use the exact test everywhere.
     """
     points = _Points(x, y)
     w = None if weights is None else np.asarray(weights, dtype=np.int64)
+    fast = not exact_counts and w is None
+    empty = np.empty(0, np.int64)
 
-    def size_of(idx: NDArray[np.int64]) -> int:
-        return int(idx.size) if w is None else int(w[idx].sum())
+    def measure(cx: float, cy: float, r: float) -> tuple[int, NDArray[np.int64] | None]:
+        if fast:
+            n = points.count(cx, cy, r)
+            return n, (points.members(cx, cy, r) if n <= n_max else None)
+        idx = points.members(cx, cy, r)
+        return (int(idx.size) if w is None else int(w[idx].sum())), idx
 
     rx, ry, r0 = root
-    first = points.members(rx, ry, r0)
+    size, idx = measure(rx, ry, r0)
     registry = CellRegistry()
-    cells = [RefCell(rx, ry, r0, 0, 0, size_of(first), members=first)]
+    cells = [RefCell(rx, ry, r0, 0, 0, size, members=empty if idx is None else idx)]
     registry.add(r0, rx, ry)
     pending: deque[int] = deque([0])
     rng = random.Random(seed)
@@ -161,8 +175,7 @@ def reference_split(
         elif order == "dfs":
             i = pending.pop()
         elif order == "random":
-            j = rng.randrange(len(pending))
-            pending.rotate(-j)
+            pending.rotate(-rng.randrange(len(pending)))
             i = pending.popleft()
         else:
             raise ValueError(f"unknown order {order!r}")
@@ -173,22 +186,29 @@ def reference_split(
         r = child_radius(cell.radius)
         if r < min_radius:
             cell.over_limit = True
+            if fast:
+                cell.members = points.members(cell.x, cell.y, cell.radius)
             kept.append(cell)
             continue
+        cell.members = empty  # split: its members are not needed any more
         orientation = other_orientation(cell.orientation) if alternate else cell.orientation
         for cx, cy in child_centres(cell.x, cell.y, cell.radius, cell.orientation):
             if registry.contains(r, cx, cy):
                 continue
             registry.add(r, cx, cy)
-            idx = points.members(cx, cy, r)
-            cells.append(RefCell(cx, cy, r, cell.depth + 1, orientation, size_of(idx), members=idx))
-            if idx.size:
-                pending.append(len(cells) - 1)
-            else:
-                cells[-1].members = np.empty(0, np.int64)
-        if not keep_members:
-            cell.members = np.empty(0, np.int64)
-    if not keep_members:
-        for cell in kept:
-            cell.members = np.empty(0, np.int64)
+            size, idx = measure(cx, cy, r)
+            if size == 0 and (idx is None or idx.size == 0):
+                continue  # empty children are dropped
+            cells.append(
+                RefCell(
+                    cx,
+                    cy,
+                    r,
+                    cell.depth + 1,
+                    orientation,
+                    size,
+                    members=empty if idx is None else idx,
+                )
+            )
+            pending.append(len(cells) - 1)
     return sorted(kept, key=lambda c: (c.depth, round(c.x, 2), round(c.y, 2)))

@@ -20,9 +20,8 @@ from sqlalchemy import Connection
 from geolocate.cells.points import DB, Circle, driver
 from geolocate.errors import CellBuildBusy, CellSetMissing, CollectionNotFound
 
-LOCK_CLASS = (
-    0x63656C6C  # 'cell': the first key of the advisory lock, the collection id is the second
-)
+LOCK_CLASS = 0x63656C6C
+"""First key of the build lock ('cell' in ASCII); the collection id is the second."""
 CIRCLE_SEGMENTS = 16
 """Quarter-circle segments of the display polygon (its vertices include the 4 extremes)."""
 
