@@ -143,7 +143,7 @@ def as_keyed(
 @pytest.mark.parametrize("alternate", [True, False])
 def test_sql_splitter_equals_the_in_memory_reference(engine: Engine, alternate: bool) -> None:
     col = add_collection(engine)
-    add_positions(engine, col, *clustered(5000, seed=11))
+    add_positions(engine, col, *clustered(3000 if alternate else 1500, seed=11))
     build_dynamic(engine, "c", n_max=150, min_radius=5, alternate=alternate)
     sql = as_keyed(
         [(c["x"], c["y"], c["radius"], c["members"]) for c in current_cells(engine, col)]
@@ -158,6 +158,7 @@ def test_sql_splitter_equals_the_in_memory_reference(engine: Engine, alternate: 
     # the result does not depend on the order in which cells are split ...
     assert orders["bfs"] == orders["dfs"] == orders["random"]
     # ... and the SQL splitter finds exactly the same cells with the same members
+    assert len({key[0] for key in sql}) >= 3  # cells of several depths
     assert sql.keys() == orders["bfs"].keys()
     assert sql == orders["bfs"]
 

@@ -132,7 +132,13 @@ class Workers:
         return out
 
     def close(self) -> None:
+        """Give the connections back to the pool as they came (settings, autocommit)."""
         self._pool.shutdown(wait=True)
+        for raw in self._raw():
+            if not raw.closed:
+                for setting in ("enable_bitmapscan", "work_mem", "jit"):
+                    raw.execute(f"RESET {setting}")
+                raw.autocommit = False
         for dbapi in self._conns:
             dbapi.close()
 
@@ -248,6 +254,8 @@ def scratch(engine: Engine, collection_id: int, *, staged: bool) -> Iterator[Scr
             raw.execute(f"DROP TABLE IF EXISTS {made.results}")
             if made.points is not None:
                 raw.execute(f"DROP TABLE IF EXISTS {made.points}")
+            raw.execute("RESET maintenance_work_mem")
+            raw.autocommit = False
 
 
 def _stage(raw: "psycopg.Connection[Any]", table: str, collection_id: int) -> int:
