@@ -56,17 +56,25 @@ SELECT
     cl.n_images,
     cl.n_features,
     cl.over_limit,
-    NULL::text                                       AS index_status,
+    CASE
+        WHEN x.cell_id IS NULL THEN 'missing'
+        -- same digest as geolocate.index.build.members_sha256 (ids ascending, comma-joined)
+        WHEN x.members_sha256 <> encode(sha256(convert_to(
+                 array_to_string(ml.image_ids, ','), 'UTF8')), 'hex') THEN 'stale'
+        ELSE 'built'
+    END                                              AS index_status,
     cl.centre,
     cl.created_at
 FROM cell_sets s
 JOIN collections c ON c.id = s.collection_id
 JOIN cell_set_cells sc ON sc.set_id = s.id
 JOIN cells cl ON cl.id = sc.cell_id
+LEFT JOIN cell_member_lists ml ON ml.cell_id = cl.id
+LEFT JOIN cell_indexes x ON x.cell_id = cl.id
 WHERE s.id = current_cell_set(s.collection_id);
 COMMENT ON VIEW cell_stats IS
-    'one row per cell of the current set of each collection; index_status is NULL until '
-    'cell indexes exist';
+    'one row per cell of the current set of each collection; index_status: built, stale '
+    '(members changed since the index was built) or missing';
 
 -- Cells of the current sets whose circles intersect a prior region (WGS84; SRID 0 is read
 -- as WGS84). Exact for circles: the prior is transformed into each collection's SRID and a

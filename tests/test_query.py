@@ -156,6 +156,18 @@ def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_
         ).scalar_one()
     assert new_path != path and not (tmp_path / path).exists()
 
+    with engine.connect() as conn:
+        statuses = set(conn.execute(text("SELECT index_status FROM cell_stats")).scalars())
+    assert statuses == {"built"}
+    with engine.connect() as conn:  # members as if the cell had changed (rolled back)
+        conn.execute(text("UPDATE cell_indexes SET members_sha256 = 'x'"))
+        assert set(conn.execute(text("SELECT index_status FROM cell_stats")).scalars()) == {"stale"}
+        conn.execute(text("DELETE FROM cell_indexes"))
+        assert set(conn.execute(text("SELECT index_status FROM cell_stats")).scalars()) == {
+            "missing"
+        }
+        conn.rollback()
+
     shutil.rmtree(tmp_path / new_path)  # a missing folder is stale: index build restores it
     rebuilt = json.loads(cli(db_url, tmp_path, "index", "build", "-c", "lund", "--json").stdout)
     assert [r["reason"] for r in rebuilt] == ["index folder missing"]
