@@ -223,3 +223,42 @@ def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_pat
     assert len(lines) == 4 and sum("error" in line for line in lines) == 1
     pngs = sorted((tmp_path / "png").glob("*.png"))
     assert len(pngs) == 3 and all(p.stat().st_size > 10_000 for p in pngs)
+
+
+def test_synthetic_city_end_to_end(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    """Render, ingest, split, index, query: a world whose answers are known.
+
+    The synthetic queries are hard on purpose (occluders, blur, other focal lengths, and
+    city-wide repeated facades), so the bar is a share of them, measured at 6 of 13.
+    """
+    import csv
+
+    city = tmp_path / "city"
+    rendered = runner.invoke(
+        app, ["synth", "city", str(city), "--images", "240", "--queries", "16", "--seed", "11"]
+    )
+    assert rendered.exit_code == 0, rendered.output
+    ingest(
+        engine,
+        tmp_path,
+        [city / "manifest.csv"],
+        IngestOptions(collection="city", role="db", workers=2, progress=False),
+    )
+    assert cli(db_url, tmp_path, "cells", "build", "-c", "city", "--n-max", "60").exit_code == 0
+    assert cli(db_url, tmp_path, "index", "build", "-c", "city").exit_code == 0
+    with open(city / "manifest.csv", newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r["role"] == "query" and r["matches"]]
+    batch = tmp_path / "queries.txt"
+    batch.write_text("".join(f"{city / r['path']}\n" for r in rows))
+    result = cli(db_url, tmp_path, "query", "--batch", str(batch), "-c", "city", "--json")
+    answers = {Path(a["photo"]).name: a for a in map(json.loads, result.stdout.splitlines())}
+    assert len(answers) == len(rows) >= 10
+    within = 0
+    for r in rows:
+        found = answers[Path(r["path"]).name].get("results") or []
+        if (
+            found
+            and metres(found[0]["lat"], found[0]["lon"], float(r["lat"]), float(r["lon"])) <= 80
+        ):
+            within += 1
+    assert within >= 5, f"{within} of {len(rows)} queries localized within 80 m"
