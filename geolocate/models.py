@@ -71,7 +71,6 @@ class Image(Base):
         CheckConstraint(
             "status IN (" + ", ".join(f"'{s}'" for s in IMAGE_STATUSES) + ")", name="status"
         ),
-        Index("ix_images_geom_wgs84", "geom_wgs84", postgresql_using="gist"),
         Index("ix_images_geom", "geom", postgresql_using="gist"),
     )
 

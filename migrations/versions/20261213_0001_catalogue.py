@@ -83,7 +83,8 @@ def upgrade() -> None:
         ),
     )
     op.create_index("ix_images_collection_id", "images", ["collection_id"])
-    op.create_index("ix_images_geom_wgs84", "images", ["geom_wgs84"], postgresql_using="gist")
+    # One spatial index, on the projected point that every spatial query of ours uses
+    # (cells, priors); a second on geom_wgs84 cost ~7 us per inserted row in bulk loads.
     op.create_index("ix_images_geom", "images", ["geom"], postgresql_using="gist")
 
 
