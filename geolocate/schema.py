@@ -7,7 +7,6 @@ migration run ends at head, and recorded with their sha256 in ``schema_sql_files
 revision never runs a newer file against tables that do not exist yet.
 """
 
-import hashlib
 import re
 from dataclasses import dataclass
 from importlib import resources
@@ -22,6 +21,7 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, text
 
 from geolocate.errors import SchemaError
+from geolocate.hashing import sha256_hex
 
 # PostGIS's own tables: never part of our drift checks.
 POSTGIS_TABLES = frozenset(
@@ -44,10 +44,6 @@ def package_dir(name: str) -> Path:
 
 def sql_files() -> list[Path]:
     return sorted(package_dir("sql").glob("*.sql"))
-
-
-def sha256_of(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def include_object(
@@ -106,7 +102,7 @@ def apply_sql_files(connection: Connection) -> list[str]:
     changed = []
     recorded = recorded_sql_files(connection)
     for path in sql_files():
-        digest = sha256_of(path)
+        digest = sha256_hex(path)
         # Raw DBAPI cursor: a file holds many statements and may contain '%' or ':name'.
         dbapi = connection.connection.driver_connection
         assert dbapi is not None
@@ -127,7 +123,7 @@ def apply_sql_files(connection: Connection) -> list[str]:
 def stale_sql_files(connection: Connection) -> list[str]:
     """Names of ``db/*.sql`` files whose current content the database does not run."""
     recorded = recorded_sql_files(connection)
-    return [p.name for p in sql_files() if recorded.get(p.name) != sha256_of(p)]
+    return [p.name for p in sql_files() if recorded.get(p.name) != sha256_hex(p)]
 
 
 @dataclass(frozen=True)

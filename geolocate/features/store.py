@@ -7,7 +7,6 @@ recorded so a damaged file is caught. A crash can leave an unreferenced shard be
 never a referenced partial one; ``remove_orphans`` reclaims those.
 """
 
-import hashlib
 import os
 import time
 import uuid
@@ -18,6 +17,7 @@ import numpy as np
 
 from geolocate.errors import GeolocateError
 from geolocate.features.sift import FEATURE_DTYPE
+from geolocate.hashing import sha256_hex
 
 ORPHAN_AGE_S = 3600  # a shard younger than this may belong to a batch still committing
 
@@ -50,7 +50,7 @@ def write_shard(data_dir: Path, collection_id: int, features: np.ndarray) -> Wri
         np.save(handle, features, allow_pickle=False)
         handle.flush()
         os.fsync(handle.fileno())
-    digest = sha256_of(tmp)
+    digest = sha256_hex(tmp)
     n_bytes = tmp.stat().st_size
     os.replace(tmp, final)
     dir_fd = os.open(folder, os.O_RDONLY)
@@ -66,20 +66,12 @@ def write_shard(data_dir: Path, collection_id: int, features: np.ndarray) -> Wri
     )
 
 
-def sha256_of(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def open_shard(data_dir: Path, rel_path: str, sha256: str | None = None) -> np.ndarray:
     """Memory-map a shard; with ``sha256``, verify its content first."""
     path = data_dir / rel_path
     if not path.is_file():
         raise CorruptShard(f"feature shard {path} is missing: re-run `geolocate features extract`")
-    if sha256 is not None and sha256_of(path) != sha256:
+    if sha256 is not None and sha256_hex(path) != sha256:
         raise CorruptShard(
             f"feature shard {path} does not match its checksum: it is damaged; "
             "re-run `geolocate features extract` after removing it"

@@ -13,7 +13,6 @@ and nothing is handed to FLANN before the files match the manifest the catalogue
 A folder is built under a temporary name, flushed and renamed, so readers never see half.
 """
 
-import hashlib
 import json
 import os
 import shutil
@@ -27,6 +26,7 @@ import numpy as np
 import pyflann
 
 from geolocate.errors import GeolocateError
+from geolocate.hashing import sha256_hex
 
 ROW_DTYPE = np.dtype([("image_id", "<i8"), ("x", "<f4"), ("y", "<f4"), ("angle", "<f4")])
 FILES = ("flann.idx", "desc.npy", "rows.npy")
@@ -66,14 +66,6 @@ def library_versions() -> dict[str, str]:
     return {"pyflann-py3": version("pyflann-py3"), "numpy": np.__version__}
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 22), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _fsync(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -104,7 +96,10 @@ def build(
         files = {}
         for fname in FILES:
             _fsync(tmp / fname)
-            files[fname] = {"bytes": (tmp / fname).stat().st_size, "sha256": _sha256(tmp / fname)}
+            files[fname] = {
+                "bytes": (tmp / fname).stat().st_size,
+                "sha256": sha256_hex(tmp / fname),
+            }
         manifest = Manifest(BACKEND, params.as_dict(), len(desc), files, library_versions())
         (tmp / "manifest.json").write_text(manifest.to_json())
         _fsync(tmp / "manifest.json")
@@ -126,7 +121,7 @@ def verify(folder: Path, expected: Manifest) -> None:
         size = path.stat().st_size
         if size != meta["bytes"]:
             raise CorruptIndex(f"index file {path} has {size} bytes, expected {meta['bytes']}")
-        if _sha256(path) != meta["sha256"]:
+        if sha256_hex(path) != meta["sha256"]:
             raise CorruptIndex(f"index file {path} does not match its checksum")
 
 

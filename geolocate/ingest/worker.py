@@ -4,7 +4,6 @@ Two steps so that files already in the catalogue (same content hash) cost a hash
 Functions here are top level and take/return plain data, so they cross process boundaries.
 """
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import numpy as np
 from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, load_gray, open_image
 from geolocate.features.sift import extract
+from geolocate.hashing import file_sha256
 from geolocate.ingest.exif import Position, gps_position
 from geolocate.ingest.sources import Item
 
@@ -47,14 +47,6 @@ class ExtractOptions:
     max_pixels: int = DEFAULT_MAX_PIXELS
 
 
-def file_sha256(path: Path) -> bytes:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.digest()
-
-
 def scan_item(
     item: Item, max_pixels: int = DEFAULT_MAX_PIXELS, need_file: bool = True
 ) -> Scanned | Failed:
@@ -71,7 +63,7 @@ def scan_item(
                 return Scanned(item.path, None, manifest_position, None, None)
             raise RejectedItem("missing", f"{path}: file not found")
         try:
-            digest = file_sha256(path)
+            digest = file_sha256(path).digest()
         except OSError as exc:
             raise RejectedItem(
                 "unreadable", f"{path}: cannot read ({exc.strerror or exc})"
