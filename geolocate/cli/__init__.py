@@ -82,12 +82,6 @@ def root(
     ctx.obj = Settings(**{k: v for k, v in overrides.items() if v is not None})
 
 
-def settings_of(ctx: typer.Context) -> Settings:
-    settings = ctx.find_root().obj
-    assert isinstance(settings, Settings)
-    return settings
-
-
 from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402

@@ -8,7 +8,7 @@ import typer
 from rich.console import Console
 
 from geolocate import cells as api
-from geolocate.config import Settings
+from geolocate.cli.context import settings_of
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
 
@@ -25,12 +25,6 @@ Collection = Annotated[
     typer.Option("--collection", "-c", help="Collection name (default: the only one with cells)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
-
-
-def _settings(ctx: typer.Context) -> Settings:
-    from geolocate.cli import settings_of
-
-    return settings_of(ctx)
 
 
 def _print_report(report: api.BuildReport, as_json: bool) -> None:
@@ -95,7 +89,7 @@ def build(
         raise ConfigError(f"--scheme must be dynamic or fixed, got {scheme!r}")
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
-    engine = open_catalogue(_settings(ctx))
+    engine = open_catalogue(settings_of(ctx))
     progress = None if as_json else (lambda line: err.print(line))
     if scheme == "dynamic":
         report = api.build_dynamic(
@@ -125,7 +119,7 @@ def update(
 
     Example: geolocate cells update --collection lund
     """
-    engine = open_catalogue(_settings(ctx))
+    engine = open_catalogue(settings_of(ctx))
     report = api.update(engine, collection, progress=None if as_json else err.print)
     _print_report(report, as_json)
 
@@ -143,7 +137,7 @@ def stats(
 
     Example: geolocate cells stats --json --plot plots/
     """
-    engine = open_catalogue(_settings(ctx))
+    engine = open_catalogue(settings_of(ctx))
     report: dict[str, Any] = api.cell_stats(engine, collection)
     if plot is not None:
         report["plots"] = [str(p) for p in api.write_plots(engine, plot, report["collection"])]
@@ -188,7 +182,7 @@ def export(
 
     Example: geolocate cells export --format geojson -o cells.geojson
     """
-    engine = open_catalogue(_settings(ctx))
+    engine = open_catalogue(settings_of(ctx))
     text = api.export(engine, fmt, collection)
     if output is None:
         typer.echo(text)

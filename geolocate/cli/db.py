@@ -9,6 +9,7 @@ from sqlalchemy import text
 from sqlalchemy.engine import make_url
 
 from geolocate import schema
+from geolocate.cli.context import settings_of
 from geolocate.config import Settings
 from geolocate.database import cluster_for, connect, open_catalogue
 from geolocate.errors import ConfigError, SchemaError
@@ -19,12 +20,6 @@ app = typer.Typer(
     no_args_is_help=True,
 )
 out = Console(highlight=False, soft_wrap=True)
-
-
-def _settings(ctx: typer.Context) -> Settings:
-    from geolocate.cli import settings_of
-
-    return settings_of(ctx)
 
 
 def _embedded_only(settings: Settings, command: str) -> None:
@@ -41,7 +36,7 @@ def start(ctx: typer.Context) -> None:
 
     Starting a running database is harmless. Example: geolocate db start
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     _embedded_only(settings, "start")
     cluster = cluster_for(settings)
     started = cluster.start()
@@ -54,7 +49,7 @@ def start(ctx: typer.Context) -> None:
 @app.command()
 def stop(ctx: typer.Context) -> None:
     """Stop the embedded PostGIS cleanly. Example: geolocate db stop"""
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     _embedded_only(settings, "stop")
     stopped = cluster_for(settings).stop()
     out.print("embedded PostGIS stopped" if stopped else "embedded PostGIS was not running")
@@ -69,7 +64,7 @@ def status(
 
     Example: geolocate db status --json
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     engine = open_catalogue(settings) if settings.embedded else connect(settings)
     st = schema.state(engine)
     with engine.connect() as conn:
@@ -112,7 +107,7 @@ def url(
 
     Example: psql "$(geolocate db url)"
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     if settings.database_url is not None:
         parsed = make_url(settings.database_url)
     else:
@@ -132,7 +127,7 @@ def upgrade(
 
     Example: geolocate db upgrade
     """
-    engine = connect(_settings(ctx))
+    engine = connect(settings_of(ctx))
     schema.upgrade(engine, revision)
     out.print(f"schema at {schema.state(engine).describe()}")
 
@@ -143,7 +138,7 @@ def downgrade(
     revision: Annotated[str, typer.Argument(help="Target revision: an id, -1, or base.")],
 ) -> None:
     """Migrate the catalogue down to REVISION. Example: geolocate db downgrade -1"""
-    engine = connect(_settings(ctx))
+    engine = connect(settings_of(ctx))
     schema.downgrade(engine, revision)
     out.print(f"schema at {schema.state(engine).describe()}")
 
@@ -151,7 +146,7 @@ def downgrade(
 @app.command()
 def current(ctx: typer.Context) -> None:
     """Print the catalogue's schema revision. Example: geolocate db current"""
-    engine = connect(_settings(ctx))
+    engine = connect(settings_of(ctx))
     out.print(schema.state(engine).describe())
 
 
@@ -161,7 +156,7 @@ def check(ctx: typer.Context) -> None:
 
     Example: geolocate db check
     """
-    engine = connect(_settings(ctx))
+    engine = connect(settings_of(ctx))
     problems = schema.check(engine)
     if problems:
         raise SchemaError("; ".join(problems))

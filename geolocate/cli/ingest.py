@@ -8,6 +8,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate.cli.context import settings_of
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
@@ -44,12 +45,6 @@ BatchSize = Annotated[
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
-
-
-def _settings(ctx: typer.Context):  # type: ignore[no-untyped-def]
-    from geolocate.cli import settings_of
-
-    return settings_of(ctx)
 
 
 def ingest(
@@ -97,7 +92,7 @@ def ingest(
 
     Example: geolocate ingest ~/photos/lund --collection lund
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     engine = open_catalogue(settings)
     if report:
         with engine.connect() as conn:
@@ -145,7 +140,7 @@ def extract(
 
     Example: geolocate features extract --collection lund --workers 2
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     engine = open_catalogue(settings)
     options = IngestOptions(
         collection=collection,

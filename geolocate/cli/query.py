@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate.cli.context import settings_of
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError, GeolocateError, RejectedItem
 from geolocate.index import build as index_build
@@ -33,12 +34,6 @@ index_app = typer.Typer(
 Collection = Annotated[str, typer.Option("--collection", "-c", help="Collection name.")]
 
 
-def _settings(ctx: typer.Context):  # type: ignore[no-untyped-def]
-    from geolocate.cli import settings_of
-
-    return settings_of(ctx)
-
-
 @index_app.command("build")
 def build(
     ctx: typer.Context,
@@ -60,7 +55,7 @@ def build(
 
     Example: geolocate index build --collection lund --workers 2
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     engine = open_catalogue(settings)
     with engine.connect() as conn:
         col = catalogue.require_collection(conn, collection)
@@ -147,7 +142,7 @@ def query(
 
     Example: geolocate query photo.jpg -c lund --prior 55.698,13.195,300 --json
     """
-    settings = _settings(ctx)
+    settings = settings_of(ctx)
     given = [p for p in (prior, prior_bbox, prior_geojson, prior_exif) if p is not None]
     if len(given) > 1:
         raise ConfigError(
