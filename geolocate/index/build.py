@@ -9,6 +9,7 @@ previous index in service and a query never sees half an index.
 import hashlib
 import json
 import shutil
+import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,15 @@ from sqlalchemy import Connection, Engine, text
 
 from geolocate.database import make_engine, parse_url
 from geolocate.errors import ConfigError, NotReady
-from geolocate.index.flann import BACKEND, CorruptIndex, IndexParams, LoadedIndex, Manifest, build
+from geolocate.index.flann import (
+    BACKEND,
+    CorruptIndex,
+    IndexParams,
+    LoadedIndex,
+    Manifest,
+    build,
+)
+from geolocate.index.flann import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool
 
@@ -136,8 +145,6 @@ def plan(
             reason = stale_reason(conn, data_dir, cell, rows.get(cell), params)
             if reason is None and verify:
                 try:
-                    from geolocate.index.flann import verify as verify_files
-
                     verify_files(data_dir / rows[cell].path, rows[cell].manifest)
                 except CorruptIndex as exc:
                     reason = f"damaged ({exc})"
@@ -150,8 +157,6 @@ def build_cell(
     url: str, data_dir: Path, collection_id: int, cell_id: int, reason: str, params: IndexParams
 ) -> BuildResult:
     """Build one cell's index and put it in service (runs in a worker process)."""
-    import time
-
     started = time.perf_counter()
     engine = make_engine(parse_url(url))
     try:
@@ -183,8 +188,6 @@ def _build_locked(
     params: IndexParams,
     started: float,
 ) -> BuildResult:
-    import time
-
     with engine.connect() as conn:
         image_ids = members(conn, cell_id)
         desc, rows = gather(conn, data_dir, image_ids)

@@ -45,6 +45,11 @@ class IndexParams:
     def as_dict(self) -> dict[str, Any]:
         return {"algorithm": "kdtree", **asdict(self)}
 
+    @classmethod
+    def from_dict(cls, params: dict[str, Any]) -> "IndexParams":
+        """The parameters an index was built with (as recorded by ``as_dict``)."""
+        return cls(trees=int(params["trees"]), seed=int(params["seed"]))
+
 
 @dataclass(frozen=True)
 class Manifest:

@@ -191,11 +191,7 @@ class Localizer:
                 url = self.engine.url.render_as_string(hide_password=False)
                 with self.engine.connect() as conn:
                     row = index_build.index_rows(conn, [cell_id]).get(cell_id)
-                built = row.params if row else {}
-                params = IndexParams(
-                    trees=int(built.get("trees", 4)),  # type: ignore[call-overload]
-                    seed=int(built.get("seed", 1)),  # type: ignore[call-overload]
-                )
+                params = IndexParams.from_dict(row.params) if row else IndexParams()
                 index_build.build_cell(
                     url, self.data_dir, self.collection.id, cell_id, "damaged", params
                 )

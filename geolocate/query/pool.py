@@ -51,10 +51,6 @@ class Ranked:
     place: Place
     match: ImageMatch
 
-    @property
-    def score(self) -> int:
-        return self.inliers
-
 
 @dataclass
 class Estimate:
