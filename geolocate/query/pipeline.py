@@ -46,6 +46,10 @@ class QueryResult:
     cell_stats: dict[int, CellStats]
     notes: list[str]
     query_xy: np.ndarray
+    # Every verified candidate of every cell, and where each is: what the evaluation's
+    # ablation re-ranks (single cell, votes only, no post-filter) without matching again.
+    per_cell: dict[int, list[ImageMatch]] = field(default_factory=dict)
+    places: dict[int, Place] = field(default_factory=dict)
 
     def as_dict(self, explain: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -93,10 +97,19 @@ class QueryResult:
 
 
 class Localizer:
-    """Queries one collection; keeps loaded cell indexes between queries."""
+    """Queries one collection; keeps loaded cell indexes between queries.
+
+    ``cell_set_id`` picks a cell set other than the collection's current one (the
+    evaluation's baseline schemes); its cells are selected by the same spatial test.
+    """
 
     def __init__(
-        self, engine: Engine, data_dir: Path, collection: str, options: QueryOptions
+        self,
+        engine: Engine,
+        data_dir: Path,
+        collection: str,
+        options: QueryOptions,
+        cell_set_id: int | None = None,
     ) -> None:
         self.engine = engine
         self.data_dir = data_dir
@@ -107,14 +120,21 @@ class Localizer:
                 text("SELECT feature_params FROM collections WHERE id = :c"),
                 {"c": self.collection.id},
             ).scalar_one()
-            cells = index_build.current_cells(conn, self.collection.id)
-            indexed = conn.execute(
+            self.cell_set_id = (
+                cell_set_id
+                or conn.execute(
+                    text("SELECT current_cell_set(:c)"), {"c": self.collection.id}
+                ).scalar_one()
+            )
+            cells, indexed = conn.execute(
                 text(
-                    "SELECT count(*) FROM cell_indexes x "
-                    "JOIN cell_stats s ON s.cell_id = x.cell_id WHERE s.collection_id = :c"
+                    "SELECT count(*), count(x.cell_id) FROM cell_set_cells sc "
+                    "JOIN cell_sets s ON s.id = sc.set_id "
+                    "LEFT JOIN cell_indexes x ON x.cell_id = sc.cell_id "
+                    "WHERE sc.set_id = :s AND s.collection_id = :c"
                 ),
-                {"c": self.collection.id},
-            ).scalar_one()
+                {"s": self.cell_set_id, "c": self.collection.id},
+            ).one()
         if not params:
             raise NotReady(
                 f"collection {collection!r} has no features yet: run `geolocate ingest` "
@@ -163,7 +183,7 @@ class Localizer:
 
         t = time.perf_counter()
         pooled = pool(per_cell, self.options.pool)
-        places = self._places(list(pooled), prior)
+        places = self._places(sorted({m.image_id for ms in per_cell.values() for m in ms}), prior)
         ranked = rank(pooled, places)
         est = estimate(ranked, self.options.pool)
         timings["pool"] = time.perf_counter() - t
@@ -179,6 +199,8 @@ class Localizer:
             cell_stats=stats,
             notes=notes,
             query_xy=np.stack([query["x"], query["y"]], axis=1),
+            per_cell=per_cell,
+            places=places,
         )
 
     def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
@@ -200,35 +222,27 @@ class Localizer:
         return self.cache.get(cell_id, load)
 
     def _cells(self, prior: Prior | None) -> list[int]:
-        """Indexed cells of the current set that intersect the prior (all without one)."""
+        """Indexed cells of the set that intersect the prior (all of them without one).
+
+        The test is cells_for_prior's (db/200_cells.sql), on any set: a cell intersects
+        the prior when its centre lies within its radius (plus a circle prior's radius) of
+        the prior geometry, in metres of the collection's SRID. A circle prior stays a point
+        and a radius, so the test is exact for it.
+        """
+        near = "true"
+        params: dict[str, Any] = {"s": self.cell_set_id}
+        if prior is not None:
+            near = (
+                "ST_DWithin(cl.centre, ST_Transform(ST_SetSRID(ST_GeomFromGeoJSON(:g), 4326), "
+                ":srid), cl.radius_m + :r)"
+            )
+            params.update(g=prior.geojson, srid=self.collection.srid, r=prior.radius_m)
+        sql = (
+            "SELECT cl.id FROM cell_set_cells sc JOIN cells cl ON cl.id = sc.cell_id "
+            f"JOIN cell_indexes x ON x.cell_id = cl.id WHERE sc.set_id = :s AND {near} "
+            "ORDER BY cl.id"
+        )
         with self.engine.connect() as conn:
-            if prior is None:
-                sql = (
-                    "SELECT s.cell_id FROM cell_stats s JOIN cell_indexes x USING (cell_id) "
-                    "WHERE s.collection_id = :c ORDER BY s.cell_id"
-                )
-                params: dict[str, Any] = {"c": self.collection.id}
-            elif prior.radius_m == 0:
-                sql = (
-                    "SELECT p.cell_id FROM cells_for_prior(ST_SetSRID(ST_GeomFromGeoJSON(:g), "
-                    "4326), :name) p JOIN cell_indexes x USING (cell_id) ORDER BY p.cell_id"
-                )
-                params = {"g": prior.geojson, "name": self.collection.name}
-            else:
-                # A circle prior, exactly: a cell intersects it when the centres are no
-                # further apart than the two radii together.
-                sql = (
-                    "SELECT s.cell_id FROM cell_stats s JOIN cell_indexes x USING (cell_id) "
-                    "WHERE s.collection_id = :c AND ST_DWithin(s.centre, ST_Transform("
-                    "ST_SetSRID(ST_GeomFromGeoJSON(:g), 4326), :srid), s.radius_m + :r) "
-                    "ORDER BY s.cell_id"
-                )
-                params = {
-                    "c": self.collection.id,
-                    "g": prior.geojson,
-                    "srid": self.collection.srid,
-                    "r": prior.radius_m,
-                }
             return [int(c) for c in conn.execute(text(sql), params).scalars()]
 
     def _places(self, image_ids: list[int], prior: Prior | None) -> dict[int, Place]:
