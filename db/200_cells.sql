@@ -6,13 +6,16 @@ DROP VIEW IF EXISTS cell_stats;
 DROP VIEW IF EXISTS cell_set_stats;
 DROP VIEW IF EXISTS cell_members;
 
--- The current cell set of a collection: its highest committed version.
+-- The current cell set of a collection: its highest committed serving version (baseline
+-- sets, built by `evaluate --schemes`, are never current).
 CREATE OR REPLACE FUNCTION current_cell_set(collection integer) RETURNS integer
 LANGUAGE sql STABLE STRICT PARALLEL SAFE AS $$
-    SELECT id FROM cell_sets WHERE collection_id = collection ORDER BY version DESC LIMIT 1
+    SELECT id FROM cell_sets
+    WHERE collection_id = collection AND purpose = 'serving'
+    ORDER BY version DESC LIMIT 1
 $$;
 COMMENT ON FUNCTION current_cell_set(integer) IS
-    'id of the current (highest version) cell set of a collection; NULL if it has none';
+    'id of the current (highest serving version) cell set of a collection; NULL if none';
 
 -- One row per (cell, image): the relational view of cell_member_lists.
 CREATE VIEW cell_members AS
@@ -29,6 +32,7 @@ SELECT
     c.name                                           AS collection,
     s.version,
     s.id = current_cell_set(s.collection_id)         AS is_current,
+    s.purpose,
     s.scheme,
     s.params,
     s.based_on_id,

@@ -137,7 +137,9 @@ class IngestFailure(Base):
 class CellSet(Base):
     """One version of a collection's cells: built (or updated) in one transaction.
 
-    The current set of a collection is its highest version; older versions stay queryable.
+    The current set of a collection is its highest *serving* version; older versions stay
+    queryable. A ``baseline`` set (built by ``geolocate evaluate --schemes`` to compare cell
+    schemes) never becomes current.
     """
 
     __tablename__ = "cell_sets"
@@ -146,11 +148,14 @@ class CellSet(Base):
         CheckConstraint(
             "scheme IN (" + ", ".join(f"'{s}'" for s in CELL_SCHEMES) + ")", name="scheme"
         ),
+        CheckConstraint("purpose IN ('serving', 'baseline')", name="purpose"),
     )
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
     collection_id: Mapped[int] = mapped_column(ForeignKey("collections.id", ondelete="CASCADE"))
-    version: Mapped[int] = mapped_column(comment="1, 2, ... per collection; highest is current")
+    version: Mapped[int] = mapped_column(
+        comment="1, 2, ... per collection; the highest serving one is current"
+    )
     scheme: Mapped[str] = mapped_column(String(16))
     params: Mapped[dict[str, Any]] = mapped_column(
         JSONB, comment="build parameters: n_max, count, min_radius_m, alternate, radius_m, ..."
@@ -161,6 +166,11 @@ class CellSet(Base):
     )
     n_cells: Mapped[int]
     n_images: Mapped[int] = mapped_column(comment="images of the collection in at least one cell")
+    purpose: Mapped[str] = mapped_column(
+        String(16),
+        server_default="serving",
+        comment="serving (queries use the highest) or baseline (evaluation only)",
+    )
     created_at: Mapped[datetime] = mapped_column(server_default=func.now())
 
 
@@ -268,3 +278,55 @@ class CellIndex(Base):
         String(64), comment="of the member image ids it was built from: a change makes it stale"
     )
     built_at: Mapped[datetime] = mapped_column(server_default=func.now())
+
+
+class EvaluationRun(Base):
+    """One `geolocate evaluate` run: its parameters, code version and summary numbers."""
+
+    __tablename__ = "evaluation_runs"
+
+    id: Mapped[int] = mapped_column(Identity(), primary_key=True)
+    collection_id: Mapped[int] = mapped_column(ForeignKey("collections.id", ondelete="CASCADE"))
+    label: Mapped[str | None] = mapped_column(Text, comment="a name given with --label")
+    params: Mapped[dict[str, Any]] = mapped_column(
+        JSONB, comment="queries source, within_m, ks, prior, seed, scheme, match and pool params"
+    )
+    code_version: Mapped[str] = mapped_column(Text, comment="package version [+ git commit]")
+    summary: Mapped[dict[str, Any]] = mapped_column(
+        JSONB, comment="recall@k, precision@k, errors, confidence, latency (see README)"
+    )
+    n_queries: Mapped[int]
+    out_dir: Mapped[str | None] = mapped_column(Text, comment="where the CSV and plots went")
+    created_at: Mapped[datetime] = mapped_column(server_default=func.now())
+
+
+class EvaluationQuery(Base):
+    """One query of an evaluation run: truth, answer, error, and its top results."""
+
+    __tablename__ = "evaluation_queries"
+
+    run_id: Mapped[int] = mapped_column(
+        ForeignKey("evaluation_runs.id", ondelete="CASCADE"), primary_key=True
+    )
+    ordinal: Mapped[int] = mapped_column(primary_key=True)
+    photo: Mapped[str] = mapped_column(Text)
+    truth_lat: Mapped[float]
+    truth_lon: Mapped[float]
+    prior: Mapped[str | None] = mapped_column(Text)
+    est_lat: Mapped[float | None]
+    est_lon: Mapped[float | None]
+    error_m: Mapped[float | None] = mapped_column(comment="estimate to truth, geodesic metres")
+    confidence: Mapped[float]
+    known: Mapped[bool]
+    seconds: Mapped[float]
+    n_cells: Mapped[int]
+    results: Mapped[list[Any]] = mapped_column(
+        JSONB, comment="top results: rank, image_id, path, lat, lon, score, votes, distance_m"
+    )
+    top_match: Mapped[list[Any] | None] = mapped_column(
+        JSONB, comment="inlier pairs [qx, qy, dx, dy] of the top result, for drawing"
+    )
+    matches_known: Mapped[bool] = mapped_column(
+        comment="the query's true database matches are known (precision@k counts it)"
+    )
+    error: Mapped[str | None] = mapped_column(Text, comment="why the query failed, if it did")

@@ -112,8 +112,7 @@ def current_set(conn: DB, collection: CollectionRef) -> SetRef | None:
     row = (
         driver(conn)
         .execute(
-            "SELECT id, version, scheme, params FROM cell_sets WHERE collection_id = %s "
-            "ORDER BY version DESC LIMIT 1",
+            "SELECT id, version, scheme, params FROM cell_sets WHERE id = current_cell_set(%s)",
             (collection.id,),
         )
         .fetchone()
@@ -155,9 +154,11 @@ def publish(
     based_on: SetRef | None = None,
     carried: list[int] | None = None,
     n_images: int,
+    purpose: str = "serving",
 ) -> SetRef:
     """Write a new version: ``leaves`` (members from ``results``) plus ``carried`` cells.
 
+    A ``baseline`` purpose writes a set that never becomes current (evaluation only).
     ``n_images`` is how many images the version covers (the caller knows: a build covers
     every staged position by construction).
 
@@ -172,13 +173,14 @@ def publish(
     version = int(version_row[0])
     set_row = raw.execute(
         "INSERT INTO cell_sets (collection_id, version, scheme, params, based_on_id, n_cells, "
-        "n_images) VALUES (%s, %s, %s, %s::jsonb, %s, 0, 0) RETURNING id",
+        "n_images, purpose) VALUES (%s, %s, %s, %s::jsonb, %s, 0, 0, %s) RETURNING id",
         (
             collection.id,
             version,
             scheme,
             json.dumps(params),
             based_on.id if based_on else None,
+            purpose,
         ),
     ).fetchone()
     assert set_row is not None

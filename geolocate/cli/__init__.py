@@ -37,6 +37,7 @@ app = typer.Typer(
     "  geolocate cells build -c lund       split a collection into circular cells\n"
     "  geolocate index build -c lund       a FLANN index per cell\n"
     "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
+    "  geolocate evaluate -c lund -q DIR   recall within 80 m @k on known positions\n"
     "  geolocate synth city /tmp/city      render a synthetic test city",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
@@ -84,6 +85,7 @@ def root(
 
 from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
+from geolocate.cli import evaluate as _evaluate  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
@@ -94,6 +96,7 @@ app.add_typer(_ingest.features_app, name="features")
 app.add_typer(_cells.app, name="cells")
 app.add_typer(_query.index_app, name="index")
 app.command("query")(_query.query)
+app.command("evaluate")(_evaluate.evaluate)
 app.add_typer(_synth.app, name="synth")
 
 

@@ -1,0 +1,259 @@
+"""`geolocate evaluate`: localize a query set with known positions and measure it."""
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from geolocate.cli.context import settings_of
+from geolocate.database import open_catalogue
+from geolocate.errors import ConfigError
+from geolocate.evaluate import runs
+from geolocate.evaluate.job import EvaluationJob, parse_ks, parse_prior, run_evaluation
+from geolocate.evaluate.metrics import Outcome
+from geolocate.evaluate.runner import EvalOptions
+from geolocate.evaluate.tables import ablation_rows, summary_rows
+from geolocate.parallel import progress_bar
+from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
+from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
+from geolocate.query.pool import PoolParams
+
+out = Console(highlight=False, soft_wrap=True)
+
+
+def evaluate(
+    ctx: typer.Context,
+    collection: Annotated[str, typer.Option("--collection", "-c", help="Collection name.")] = (
+        "default"
+    ),
+    queries: Annotated[
+        Path | None,
+        typer.Option(
+            "--queries",
+            "-q",
+            help="Query photos with EXIF GPS (a folder), or a CSV path,lat,lon[,role,matches] "
+            "(with a role column, only 'query' rows).",
+        ),
+    ] = None,
+    within: Annotated[
+        float, typer.Option("--within", help="A result this close (m) to the truth is right.")
+    ] = 80.0,
+    k: Annotated[str, typer.Option("--k", help="Top-k cut-offs, comma separated.")] = (
+        "1,5,10,20,50"
+    ),
+    prior: Annotated[
+        str,
+        typer.Option(
+            "--prior",
+            help="none, or truth:RADIUS_M: a circle of that radius, its centre displaced "
+            "uniformly within it from the truth (a simulated GPS fix; seeded).",
+        ),
+    ] = "none",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated priors.")] = 0,
+    label: Annotated[str | None, typer.Option("--label", help="A name for the run.")] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Folder for queries.csv and summary.json. Default: "
+            "<data folder>/evaluations/run-<id>.",
+        ),
+    ] = None,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write the PNG curves into this folder.")
+    ] = None,
+    ablate: Annotated[
+        bool,
+        typer.Option(
+            "--ablate",
+            help="Also rank by: the single best cell; all cells pooled; + verification; "
+            "+ prior filter.",
+        ),
+    ] = False,
+    checks: Annotated[
+        int, typer.Option("--checks", help="FLANN leaves visited per feature.", min=1)
+    ] = MatchParams().checks,
+    max_dist: Annotated[
+        float, typer.Option("--max-dist", help="Squared L2 descriptor distance threshold.")
+    ] = DEFAULT_MAX_DIST_SQ,
+    min_confidence: Annotated[
+        float, typer.Option("--min-confidence", help="Below this an answer is 'unknown'.")
+    ] = PoolParams().unknown_below,
+    memory_budget_mb: Annotated[
+        int, typer.Option("--memory-budget", help="MB of cell indexes kept loaded.", min=1)
+    ] = DEFAULT_MEMORY_BUDGET >> 20,
+    list_runs: Annotated[
+        bool, typer.Option("--list", help="List the stored runs (of --collection if given).")
+    ] = False,
+    compare: Annotated[
+        tuple[int, int] | None,
+        typer.Option("--compare", help="Show two stored runs side by side: --compare 3 4."),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Measure localization on queries whose positions are known.
+
+    Reports, per k, the share of queries with a result within --within metres among the
+    top k (the cell paper's Fig. 10); precision@k where the true database matches are known
+    (a manifest's matches column); the median and 90th-percentile error of the estimated
+    position; and how the confidence behaves (share answered, precision of the answers).
+    The run is stored in the catalogue (evaluation_runs, evaluation_queries) with a
+    per-query CSV.
+
+    Examples:
+
+    \b
+      geolocate evaluate -c city --queries /tmp/city/manifest.csv --plot plots/
+      geolocate evaluate -c lund --queries ../shared/data/lund --prior truth:200 --json
+      geolocate evaluate --list
+      geolocate evaluate --compare 3 4
+    """
+    settings = settings_of(ctx)
+    engine = open_catalogue(settings)
+    if list_runs:
+        given = ctx.get_parameter_source("collection")
+        name = collection if given and given.name == "COMMANDLINE" else None
+        with engine.connect() as conn:
+            _print_list(runs.list_runs(conn, name), as_json)
+        return
+    if compare is not None:
+        with engine.connect() as conn:
+            _print_compare([runs.load(conn, r) for r in compare], as_json)
+        return
+    if queries is None:
+        raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN)")
+    options = EvalOptions(
+        within_m=within,
+        ks=parse_ks(k),
+        prior_radius_m=parse_prior(prior),
+        seed=seed,
+        ablate=ablate,
+        query=QueryOptions(
+            match=MatchParams(checks=checks, max_dist_sq=max_dist),
+            pool=PoolParams(unknown_below=min_confidence),
+            memory_budget=memory_budget_mb << 20,
+        ),
+    )
+    with progress_bar(not as_json) as progress:
+        task = progress.add_task("localizing queries", total=None)
+
+        def advance(_: Outcome) -> None:
+            progress.advance(task)
+
+        job = run_evaluation(
+            engine,
+            settings.data_dir,
+            collection,
+            queries,
+            options,
+            label=label,
+            out_dir=out_dir,
+            plot_dir=plot,
+            advance=advance,
+            on_start=lambda n: progress.update(task, total=n),
+        )
+    _print_job(job, as_json)
+
+
+def _print_job(job: EvaluationJob, as_json: bool) -> None:
+    summary = job.evaluation.summary
+    if as_json:
+        typer.echo(
+            json.dumps(
+                {
+                    "run": job.run_id,
+                    "out_dir": str(job.out_dir),
+                    "files": [str(f) for f in job.files],
+                    "skipped": [str(s) for s in job.skipped],
+                    **summary.as_dict(),
+                }
+            )
+        )
+        return
+    for item in job.skipped:
+        out.print(f"skipped: {item}")
+    table = Table("measure", "value", title=f"evaluation run {job.run_id}")
+    for name, value in summary_rows(summary):
+        table.add_row(name, value)
+    out.print(table)
+    if job.evaluation.ablation:
+        ablation = Table("stage", *[f"@{k}" for k in summary.ks], "precision@1", title="ablation")
+        for row in ablation_rows(job.evaluation.ablation, summary.ks):
+            ablation.add_row(*row)
+        out.print(ablation)
+    out.print(f"per-query CSV and summary in {job.out_dir}")
+    for f in job.files[2:]:
+        out.print(f"plot: {f}")
+
+
+def _print_list(stored: list[runs.StoredRun], as_json: bool) -> None:
+    if as_json:
+        typer.echo(
+            json.dumps(
+                [
+                    {
+                        "run": r.id,
+                        "collection": r.collection,
+                        "label": r.label,
+                        "created_at": r.created_at.isoformat(),
+                        "code_version": r.code_version,
+                        "params": r.params,
+                        **r.summary.as_dict(),
+                    }
+                    for r in stored
+                ]
+            )
+        )
+        return
+    if not stored:
+        out.print("no evaluation runs stored yet: run `geolocate evaluate --queries ...`")
+        return
+    table = Table("run", "when", "collection", "label", "prior", "queries", "@1", "@5", "error p50")
+    for r in stored:
+        s = r.summary
+        table.add_row(
+            str(r.id),
+            r.created_at.strftime("%Y-%m-%d %H:%M"),
+            r.collection,
+            r.label or "",
+            str(r.params.get("prior", "")),
+            str(r.n_queries),
+            _pct(s.recall.get(1)),
+            _pct(s.recall.get(5)),
+            "-" if s.error_median_m is None else f"{s.error_median_m:.1f} m",
+        )
+    out.print(table)
+
+
+def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
+    if as_json:
+        typer.echo(
+            json.dumps([{"run": r.id, "params": r.params, **r.summary.as_dict()} for r in stored])
+        )
+        return
+    table = Table(
+        "measure", *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored]
+    )
+    params = ["collection", "prior", "within_m", "queries", "code"]
+    for name in params:
+        values = []
+        for r in stored:
+            if name == "collection":
+                values.append(r.collection)
+            elif name == "code":
+                values.append(r.code_version)
+            else:
+                values.append(str(r.params.get(name, "")))
+        table.add_row(name, *values)
+    per_run = [dict(summary_rows(r.summary)) for r in stored]
+    measures = list(dict.fromkeys(m for rows in per_run for m in rows))
+    for m in measures:
+        table.add_row(m, *[rows.get(m, "-") for rows in per_run])
+    out.print(table)
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"

@@ -1,0 +1,1 @@
+"""Evaluation: localize query sets with known positions, measure, store, compare."""

@@ -1,0 +1,227 @@
+"""Localize every query of a set against a collection and record what happened.
+
+One :class:`~geolocate.query.pipeline.Localizer` serves the whole run, so each cell index is
+loaded once (within the memory budget). A query that fails (unreadable photo, no features)
+is recorded with its reason and counts as a miss; the run goes on.
+"""
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine, text
+
+from geolocate.errors import GeolocateError, RejectedItem
+from geolocate.evaluate import ablation
+from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
+from geolocate.evaluate.truth import QueryCase
+from geolocate.query import prior as priors
+from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
+
+MAX_DRAWN_PAIRS = 200
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    within_m: float = 80.0
+    ks: tuple[int, ...] = (1, 5, 10, 20, 50)
+    prior_radius_m: float | None = None  # truth:R: a simulated GPS fix of accuracy R
+    seed: int = 0
+    ablate: bool = False
+    cell_set_id: int | None = None  # None: the collection's current set
+    query: QueryOptions = field(default_factory=QueryOptions)
+
+    @property
+    def prior_label(self) -> str:
+        return "none" if self.prior_radius_m is None else f"truth:{self.prior_radius_m:g}"
+
+
+@dataclass
+class Evaluation:
+    outcomes: list[Outcome]
+    summary: Summary
+    ablation: dict[str, dict[str, Any]] | None  # stage -> {recall, precision}
+    cell_set_id: int
+
+
+def simulated_prior(case: QueryCase, radius_m: float, seed: int, ordinal: int) -> priors.Prior:
+    """A circle of ``radius_m`` whose centre is uniform within ``radius_m`` of the truth.
+
+    Seeded per query (seed, ordinal), so a query gets the same prior in every run with that
+    seed, whatever else the run holds.
+    """
+    rng = np.random.default_rng([seed, ordinal])
+    distance = radius_m * math.sqrt(rng.random())  # uniform over the disc, not the radius
+    azimuth = rng.uniform(0.0, 360.0)
+    lon, lat, _ = WGS84.fwd(case.lon, case.lat, azimuth, distance)
+    return priors.circle(f"{lat:.7f},{lon:.7f},{radius_m:g}")
+
+
+def evaluate(
+    engine: Engine,
+    data_dir: Path,
+    collection: str,
+    cases: list[QueryCase],
+    options: EvalOptions,
+    advance: Callable[[Outcome], None] | None = None,
+) -> Evaluation:
+    top = max(options.ks)
+    query_options = QueryOptions(
+        top=top,
+        match=options.query.match,
+        pool=options.query.pool,
+        memory_budget=options.query.memory_budget,
+    )
+    localizer = Localizer(engine, data_dir, collection, query_options, options.cell_set_id)
+    match_ids = _match_ids(engine, localizer.collection.id, cases)
+    outcomes: list[Outcome] = []
+    stage_outcomes: dict[str, list[Outcome]] = {s: [] for s in ablation.STAGES}
+    started = time.perf_counter()
+    try:
+        for ordinal, case in enumerate(cases):
+            prior = (
+                None
+                if options.prior_radius_m is None
+                else simulated_prior(case, options.prior_radius_m, options.seed, ordinal)
+            )
+            t = time.perf_counter()
+            try:
+                if not case.photo.is_file():
+                    raise RejectedItem("missing", f"{case.photo}: no such photo")
+                result = localizer.localize(case.photo, prior)
+            except (RejectedItem, GeolocateError) as exc:
+                outcome = _failed(
+                    case, prior, str(exc), time.perf_counter() - t, bool(match_ids.get(ordinal))
+                )
+                outcomes.append(outcome)
+                for failed in stage_outcomes.values():
+                    failed.append(outcome)
+            else:
+                seconds = time.perf_counter() - t
+                ids = match_ids.get(ordinal)
+                outcome = _outcome(case, prior, result, ids, seconds)
+                outcomes.append(outcome)
+                if options.ablate:
+                    for name, hits in ablation.stage_hits(
+                        result, case, ids, top, query_options.pool
+                    ).items():
+                        stage_outcomes[name].append(_with_hits(outcome, hits))
+            if advance is not None:
+                advance(outcomes[-1])
+    finally:
+        localizer.close()
+    wall = time.perf_counter() - started
+    summary = summarize(
+        outcomes, list(options.ks), options.within_m, query_options.pool.unknown_below, wall
+    )
+    table = None
+    if options.ablate:
+        table = {}
+        for stage, stage_list in stage_outcomes.items():
+            s = summarize(stage_list, list(options.ks), options.within_m, 0.0)
+            table[stage] = {
+                "recall": {str(k): v for k, v in s.recall.items()},
+                "precision": {str(k): v for k, v in s.precision.items()} if s.precision else None,
+            }
+    return Evaluation(outcomes, summary, table, localizer.cell_set_id)
+
+
+def _match_ids(engine: Engine, collection_id: int, cases: list[QueryCase]) -> dict[int, set[int]]:
+    """ordinal -> ids of the query's true matches in the catalogue (known matches only)."""
+    paths = sorted({p for c in cases if c.matches for p in c.matches})
+    with engine.connect() as conn:
+        rows = conn.execute(
+            text(
+                "SELECT source_path, id FROM images "
+                "WHERE collection_id = :c AND source_path = ANY(:p)"
+            ),
+            {"c": collection_id, "p": paths},
+        ).all()
+    by_path = {r.source_path: int(r.id) for r in rows}
+    return {
+        i: {by_path[p] for p in c.matches if p in by_path}
+        for i, c in enumerate(cases)
+        if c.matches is not None
+    }
+
+
+def _outcome(
+    case: QueryCase,
+    prior: priors.Prior | None,
+    result: QueryResult,
+    match_ids: set[int] | None,
+    seconds: float,
+) -> Outcome:
+    hits = [
+        Hit(
+            rank=i,
+            image_id=r.image_id,
+            path=r.place.path,
+            lat=r.place.lat,
+            lon=r.place.lon,
+            score=r.inliers,
+            votes=r.votes,
+            distance_m=round(metres(r.place.lat, r.place.lon, case.lat, case.lon), 2),
+            is_match=None if match_ids is None else r.image_id in match_ids,
+        )
+        for i, r in enumerate(result.ranked, 1)
+    ]
+    est = result.estimate
+    error_m = None
+    if est.lat is not None and est.lon is not None:
+        error_m = round(metres(est.lat, est.lon, case.lat, case.lon), 2)
+    top_match = None
+    if result.ranked:
+        m = result.ranked[0].match
+        step = max(1, len(m.query_idx) // MAX_DRAWN_PAIRS)
+        q = result.query_xy[m.query_idx][::step]
+        d = m.db_xy[::step]
+        top_match = [
+            [round(float(a), 1) for a in (qx, qy, dx, dy)]
+            for (qx, qy), (dx, dy) in zip(q, d, strict=True)
+        ]
+    return Outcome(
+        photo=str(case.photo),
+        truth_lat=case.lat,
+        truth_lon=case.lon,
+        prior=prior.describe() if prior else None,
+        results=hits,
+        est_lat=est.lat,
+        est_lon=est.lon,
+        error_m=error_m,
+        confidence=est.confidence,
+        known=est.known,
+        seconds=round(seconds, 4),
+        n_cells=len(result.cells),
+        matches_known=bool(match_ids),
+        top_match=top_match,
+    )
+
+
+def _failed(
+    case: QueryCase, prior: priors.Prior | None, error: str, seconds: float, matches_known: bool
+) -> Outcome:
+    return Outcome(
+        photo=str(case.photo),
+        truth_lat=case.lat,
+        truth_lon=case.lon,
+        prior=prior.describe() if prior else None,
+        results=[],
+        est_lat=None,
+        est_lon=None,
+        error_m=None,
+        confidence=0.0,
+        known=False,
+        seconds=round(seconds, 4),
+        n_cells=0,
+        matches_known=matches_known,
+        error=error,
+    )
+
+
+def _with_hits(outcome: Outcome, hits: list[Hit]) -> Outcome:
+    return Outcome(**{**outcome.__dict__, "results": hits})
