@@ -1,55 +1,16 @@
 """Index build and localization end to end: real photos, real cells, real FLANN indexes."""
 
 import json
-import math
 import shutil
 from pathlib import Path
 
+from flow import cli, metres, prepared, runner
 from photos import manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
-from typer.testing import CliRunner
 
 from geolocate.cli import app
 from geolocate.ingest.pipeline import IngestOptions, ingest
-
-runner = CliRunner()
-
-
-def cli(url: URL, data: Path, *args: str):  # type: ignore[no-untyped-def]
-    return runner.invoke(
-        app,
-        [
-            "--database-url",
-            url.render_as_string(hide_password=False),
-            "--data-dir",
-            str(data),
-            *args,
-        ],
-    )
-
-
-def metres(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
-    dx = (lon1 - lon2) * 111_320 * math.cos(math.radians(lat1))
-    return math.hypot((lat1 - lat2) * 111_320, dx)
-
-
-def prepared(engine: Engine, db_url: URL, data: Path, set_name: str, n_max: int) -> None:
-    """Ingest the set's db photos, split them into cells and index every cell."""
-    summary = ingest(
-        engine,
-        data,
-        [shared_data() / set_name / "manifest.csv"],
-        IngestOptions(collection=set_name, role="db", workers=2, progress=False),
-    )
-    assert summary.failures == []
-    built = cli(
-        db_url, data, "cells", "build", "-c", set_name, "--scheme", "dynamic", "--n-max", str(n_max)
-    )
-    assert built.exit_code == 0, built.output
-    indexed = cli(db_url, data, "index", "build", "-c", set_name, "--json")
-    assert indexed.exit_code == 0, indexed.output
-    assert all(r["status"] == "built" for r in json.loads(indexed.stdout))
 
 
 def queries(set_name: str) -> list[tuple[Path, dict[str, str]]]:

@@ -6,6 +6,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.progress import TaskID
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
@@ -16,6 +17,7 @@ from geolocate.evaluate.job import EvaluationJob, parse_ks, parse_prior, run_eva
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.evaluate.tables import ablation_rows, summary_rows
+from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import progress_bar
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
@@ -137,23 +139,29 @@ def evaluate(
             memory_budget=memory_budget_mb << 20,
         ),
     )
+    cases, skipped = load_queries(queries)  # bad input fails before any progress bar
     with progress_bar(not as_json) as progress:
-        task = progress.add_task("localizing queries", total=None)
+        tasks: list[TaskID] = []
 
         def advance(_: Outcome) -> None:
-            progress.advance(task)
+            progress.advance(tasks[0])
+
+        def start(n: int) -> None:
+            tasks.append(progress.add_task("localizing queries", total=n))
 
         job = run_evaluation(
             engine,
             settings.data_dir,
             collection,
-            queries,
+            cases,
             options,
             label=label,
             out_dir=out_dir,
             plot_dir=plot,
             advance=advance,
-            on_start=lambda n: progress.update(task, total=n),
+            on_start=start,
+            source=str(queries),
+            skipped=skipped,
         )
     _print_job(job, as_json)
 

@@ -68,21 +68,25 @@ def run_evaluation(
     extra_params: dict[str, Any] | None = None,
     advance: Callable[[Outcome], None] | None = None,
     on_start: Callable[[int], None] | None = None,
+    source: str | None = None,
+    skipped: list[RejectedItem] | None = None,
 ) -> EvaluationJob:
-    """Evaluate, store the run, write ``queries.csv`` and ``summary.json`` (and plots)."""
-    skipped: list[RejectedItem] = []
+    """Evaluate, store the run, write ``queries.csv`` and ``summary.json`` (and plots).
+
+    ``queries`` is a folder or CSV (read with :func:`load_queries`), or cases already read
+    (then ``source`` names where from and ``skipped`` lists what could not be used).
+    """
+    skipped = list(skipped or [])
     if isinstance(queries, Path):
         cases, skipped = load_queries(queries)
         source = str(queries)
     else:
-        cases, source = queries, "given"
+        cases, source = queries, source or "given"
     if not cases:
         raise ConfigError(
             f"--queries {source}: no usable query (photos need EXIF GPS or a manifest row)"
         )
-    if on_start is not None:
-        on_start(len(cases))
-    evaluation = evaluate(engine, data_dir, collection, cases, options, advance)
+    evaluation = evaluate(engine, data_dir, collection, cases, options, advance, on_start)
     params = {
         "queries": source,
         "within_m": options.within_m,

@@ -68,7 +68,9 @@ def evaluate(
     cases: list[QueryCase],
     options: EvalOptions,
     advance: Callable[[Outcome], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
 ) -> Evaluation:
+    """Localize each case; ``on_start(n)`` once the collection is known to be ready."""
     top = max(options.ks)
     query_options = QueryOptions(
         top=top,
@@ -78,6 +80,8 @@ def evaluate(
     )
     localizer = Localizer(engine, data_dir, collection, query_options, options.cell_set_id)
     match_ids = _match_ids(engine, localizer.collection.id, cases)
+    if on_start is not None:
+        on_start(len(cases))
     outcomes: list[Outcome] = []
     stage_outcomes: dict[str, list[Outcome]] = {s: [] for s in ablation.STAGES}
     started = time.perf_counter()
