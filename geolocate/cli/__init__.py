@@ -38,7 +38,8 @@ app = typer.Typer(
     "  geolocate index build -c lund       a FLANN index per cell\n"
     "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
     "  geolocate evaluate -c lund -q DIR   recall within 80 m @k on known positions\n"
-    "  geolocate synth city /tmp/city      render a synthetic test city",
+    "  geolocate synth city /tmp/city      render a synthetic test city\n"
+    "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
     pretty_exceptions_short=True,
@@ -85,6 +86,7 @@ def root(
 
 from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
+from geolocate.cli import demo as _demo  # noqa: E402
 from geolocate.cli import evaluate as _evaluate  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
@@ -97,6 +99,7 @@ app.add_typer(_cells.app, name="cells")
 app.add_typer(_query.index_app, name="index")
 app.command("query")(_query.query)
 app.command("evaluate")(_evaluate.evaluate)
+app.command("demo")(_demo.demo)
 app.add_typer(_synth.app, name="synth")
 
 

@@ -1,0 +1,116 @@
+"""`geolocate demo`: the whole flow on a synthetic city (or real photos), one command."""
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from geolocate.cli.context import settings_of
+from geolocate.database import open_catalogue
+from geolocate.demo import DemoOptions, run_demo, small
+from geolocate.evaluate.metrics import Summary
+from geolocate.evaluate.tables import summary_rows
+
+out = Console(highlight=False, soft_wrap=True)
+
+
+def demo(
+    ctx: typer.Context,
+    small_size: Annotated[
+        bool, typer.Option("--small", help="A reduced world (240 images, 16 queries): ~1 min.")
+    ] = False,
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            "--data",
+            help="A folder of real geotagged photos with a manifest.csv whose role column "
+            "splits database (db) and query photos, e.g. ../shared/data/lund.",
+        ),
+    ] = None,
+    images: Annotated[
+        int, typer.Option("--images", help="Synthetic database images.", min=24)
+    ] = DemoOptions.images,
+    queries: Annotated[
+        int, typer.Option("--queries", help="Synthetic queries.", min=1)
+    ] = DemoOptions.queries,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the city and the priors.")] = (
+        DemoOptions.seed
+    ),
+    prior_m: Annotated[
+        float, typer.Option("--prior-m", help="Radius (m) of the simulated GPS prior.", min=1)
+    ] = DemoOptions.prior_m,
+    n_max: Annotated[
+        int | None,
+        typer.Option(
+            "--n-max",
+            help="Most images per cell. Default: a tenth of the database, at least 6.",
+            show_default=False,
+        ),
+    ] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Folder for the plots and CSVs. Default: <data folder>/demo/results-<name>.",
+            show_default=False,
+        ),
+    ] = None,
+    workers: Annotated[
+        int, typer.Option("--workers", "-j", help="Processes (0: all cores).", min=0)
+    ] = 0,
+    fresh: Annotated[
+        bool, typer.Option("--fresh", help="Evaluate again even if the same runs are stored.")
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Run the whole flow and show what it measures: the README's main job.
+
+    Renders (or reuses) a synthetic city of a few thousand geotagged images, ingests its
+    database images, splits them into dynamic cells, builds each cell's index, localizes
+    the queries without and with a simulated GPS prior, prints a summary table and writes
+    the plots (cell sizes, cell map, recall against k, precision against coverage, two
+    example matches). A re-run reuses everything already built.
+
+    Examples:
+
+    \b
+      geolocate demo                          # ~2,000 images, 50 queries
+      geolocate demo --small                  # the size CI runs
+      geolocate demo --data ../shared/data/lund --prior-m 50
+    """
+    settings = settings_of(ctx)
+    base = small() if small_size else DemoOptions()
+    options = dataclasses.replace(
+        base,
+        images=base.images if small_size else images,
+        queries=base.queries if small_size else queries,
+        seed=base.seed if small_size else seed,
+        prior_m=prior_m,
+        n_max=n_max,
+        data=data,
+        out=out_dir,
+        workers=workers,
+        fresh=fresh,
+        progress=not as_json,
+    )
+    engine = open_catalogue(settings)
+    say = (lambda _: None) if as_json else out.print
+    result = run_demo(engine, settings.data_dir, options, say)
+    if as_json:
+        typer.echo(json.dumps(result.as_dict()))
+        return
+    labels = list(result.summaries)
+    rows = {
+        label: dict(summary_rows(Summary.from_dict(s))) for label, s in result.summaries.items()
+    }
+    table = Table("measure", *[f"{label} (run {result.runs[label]})" for label in labels])
+    for measure in rows[labels[0]]:
+        table.add_row(measure, *[rows[label].get(measure, "-") for label in labels])
+    out.print(table)
+    out.print(f"plots and per-query CSVs in {result.out}:")
+    for f in result.files:
+        out.print(f"  {f.name}")
