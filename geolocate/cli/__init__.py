@@ -38,6 +38,7 @@ app = typer.Typer(
     "  geolocate index build -c lund       a FLANN index per cell\n"
     "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
     "  geolocate evaluate -c lund -q DIR   recall within 80 m @k on known positions\n"
+    "  geolocate report 3 --out DIR        an HTML page of evaluation run 3\n"
     "  geolocate synth city /tmp/city      render a synthetic test city",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,  # database URLs carry passwords
@@ -88,6 +89,7 @@ from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import evaluate as _evaluate  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
+from geolocate.cli import report as _report  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
@@ -97,6 +99,7 @@ app.add_typer(_cells.app, name="cells")
 app.add_typer(_query.index_app, name="index")
 app.command("query")(_query.query)
 app.command("evaluate")(_evaluate.evaluate)
+app.command("report")(_report.report)
 app.add_typer(_synth.app, name="synth")
 
 
