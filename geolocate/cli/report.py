@@ -16,7 +16,9 @@ out = Console(highlight=False, soft_wrap=True)
 
 def report(
     ctx: typer.Context,
-    run: Annotated[int, typer.Argument(help="Evaluation run id (`geolocate evaluate --list`).")],
+    run: Annotated[
+        int, typer.Argument(metavar="RUN", help="Evaluation run id (`geolocate evaluate --list`).")
+    ],
     out_dir: Annotated[
         Path | None,
         typer.Option("--out", "-o", help="Folder for index.html. Default: ./report-<RUN>."),

@@ -85,7 +85,7 @@ def make_report(
         work = Path(tmp)
         figures = _plots(run, work / "plots")
         report.plots = [name for name, _ in figures]
-        shown = _examples(run.outcomes, examples)
+        shown = pick_examples(run.outcomes, examples)
         drawings = []
         for i, (kind, outcome) in enumerate(shown):
             uri, note = _drawing(outcome, max_side, work / f"example-{i}.png")
@@ -116,7 +116,7 @@ def _plots(run: runs.StoredRun, folder: Path) -> list[tuple[str, str]]:
     return [(p.name, _data_uri(p.read_bytes())) for p in written]
 
 
-def _examples(outcomes: list[Outcome], n: int) -> list[tuple[str, Outcome]]:
+def pick_examples(outcomes: list[Outcome], n: int) -> list[tuple[str, Outcome]]:
     """The n best (smallest error) and n worst (failed, no estimate, then largest error)."""
     estimated = [o for o in outcomes if o.error is None and o.error_m is not None]
     best = sorted(estimated, key=lambda o: (o.error_m, -o.confidence))[:n]
