@@ -28,6 +28,7 @@ from geolocate.evaluate import plots as eval_plots
 from geolocate.evaluate import runs
 from geolocate.evaluate.job import run_evaluation
 from geolocate.evaluate.metrics import Outcome
+from geolocate.evaluate.report import write_report
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.index import build as index_build
 from geolocate.index.flann import IndexParams
@@ -173,6 +174,7 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
     files = cell_plots.write_plots(engine, out, collection)
     files += eval_plots.write_plots(outcomes, 80.0, 50, out)
     files += _example_matches(engine, collection, outcomes["no prior"], out)
+    files.append(write_report(engine, run_ids["no prior"], out / "report"))
     return DemoResult(collection, world, out, run_ids, summaries, files, reused)
 
 

@@ -24,7 +24,6 @@ import numpy as np
 from sqlalchemy import Connection, Engine, text
 
 from geolocate.errors import ConfigError, GeolocateError
-from geolocate.evaluate import ablation as stages
 from geolocate.evaluate import plots, runs
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.tables import ablation_rows, summary_rows
@@ -267,10 +266,7 @@ def _page(
         _table(["measure", "value"], [list(r) for r in summary_rows(s)]),
     ]
     ablation = s.extra.get("ablation")
-    if ablation:
-        # JSONB keeps its own key order: show the stages in the order they are applied.
-        order = {name: i for i, name in enumerate(stages.STAGES)}
-        ablation = dict(sorted(ablation.items(), key=lambda kv: order.get(kv[0], len(order))))
+    if ablation:  # in stage order (runs.load restores it)
         parts += [
             "<h2>Ablation</h2>",
             _table(

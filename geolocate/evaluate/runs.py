@@ -16,6 +16,7 @@ from sqlalchemy import Connection, text
 
 import geolocate
 from geolocate.errors import ConfigError
+from geolocate.evaluate.ablation import STAGES
 from geolocate.evaluate.metrics import Outcome, Summary
 
 CSV_COLUMNS = (
@@ -32,6 +33,7 @@ CSV_COLUMNS = (
     "n_cells",
     "first_within_rank",
     "first_match_rank",
+    "matches_known",
     "top_paths",
     "top_scores",
     "top_distances_m",
@@ -181,6 +183,10 @@ def _runs(
                 {"r": row.id},
             ).mappings()
             outcomes = [Outcome.from_dict(dict(q)) for q in queries]
+        summary = Summary.from_dict(dict(row.summary))
+        if "ablation" in summary.extra:  # jsonb keeps keys in its own order, not the stages'
+            stored = summary.extra["ablation"]
+            summary.extra["ablation"] = {s: stored[s] for s in STAGES if s in stored}
         runs.append(
             StoredRun(
                 id=int(row.id),
@@ -188,7 +194,7 @@ def _runs(
                 label=row.label,
                 params=dict(row.params),
                 code_version=row.code_version,
-                summary=Summary.from_dict(dict(row.summary)),
+                summary=summary,
                 n_queries=int(row.n_queries),
                 out_dir=row.out_dir,
                 created_at=row.created_at,
@@ -220,6 +226,7 @@ def write_csv(outcomes: list[Outcome], within_m: float, path: Path) -> Path:
                     o.n_cells,
                     o.first_within(within_m) or "",
                     o.first_match() or "",
+                    int(o.matches_known),
                     ";".join(h.path for h in o.results),
                     ";".join(str(h.score) for h in o.results),
                     ";".join(f"{h.distance_m:.2f}" for h in o.results),

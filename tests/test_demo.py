@@ -1,0 +1,74 @@
+"""geolocate demo: the README's main job, end to end at the reduced size CI runs."""
+
+import csv
+import json
+from pathlib import Path
+
+from flow import cli
+from photos import shared_data
+from PIL import Image
+from sqlalchemy import Engine, text
+from sqlalchemy.engine import URL
+
+
+def counts(engine: Engine) -> tuple[int, ...]:
+    with engine.connect() as conn:
+        return tuple(
+            conn.execute(
+                text(
+                    "SELECT (SELECT count(*) FROM images), (SELECT count(*) FROM cell_sets), "
+                    "(SELECT count(*) FROM cell_indexes), (SELECT count(*) FROM feature_shards)"
+                )
+            ).one()
+        )
+
+
+def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    first = cli(db_url, tmp_path, "demo", "--small", "--out", str(out), "--json")
+    assert first.exit_code == 0, first.output
+    result = json.loads(first.stdout)
+    assert list(result["runs"]) == ["no prior", "prior 200 m"]
+    for name in ("cell_sizes", "cell_map", "recall_at_k", "precision_at_k", "coverage"):
+        png = out / f"{name}.png"
+        assert png.stat().st_size > 5_000 and Image.open(png).size[0] > 300, name
+    matches = sorted(out.glob("match_*.png"))
+    assert len(matches) == 2 and all(Image.open(m).size[0] > 600 for m in matches)
+    assert "<table" in (out / "report" / "index.html").read_text()
+
+    # precision@k by hand from the CSV: queries whose true matches are known, a match in top k
+    summary = result["summaries"]["no prior"]
+    with open(out / "run-no-prior" / "queries.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == summary["n_queries"] == 16
+    known = [r for r in rows if r["matches_known"] == "1"]
+    assert len(known) == summary["n_with_matches"] >= 10
+    for k in summary["ks"]:
+        found = sum("1" in r["top_is_match"].split(";")[:k] for r in known)
+        assert summary["precision"][str(k)] == found / len(known)
+    assert summary["precision"]["50"] > 0.3, "the small city should localize some queries"
+
+    before = counts(engine)
+    again = cli(db_url, tmp_path, "demo", "--small", "--out", str(out), "--json")
+    assert again.exit_code == 0, again.output
+    assert {"world", "ingest", "cells", "indexes"} <= set(json.loads(again.stdout)["reused"])
+    assert counts(engine) == before
+
+
+def test_demo_on_a_folder_of_real_photos(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    lund = shared_data() / "lund"
+    result = cli(db_url, tmp_path, "demo", "--data", str(lund), "--prior-m", "50", "--json")
+    assert result.exit_code == 0, result.output
+    done = json.loads(result.stdout)
+    assert done["collection"] == "demo-lund"
+    for summary in done["summaries"].values():
+        assert summary["n_queries"] == 14 and summary["recall"]["1"] >= 0.9
+    with engine.connect() as conn:
+        roles = conn.execute(
+            text("SELECT count(*) FROM images i JOIN collections c ON c.id = i.collection_id "
+                 "WHERE c.name = 'demo-lund'")
+        ).scalar_one()  # fmt: skip
+    assert roles == 15  # only the manifest's db rows are ingested
+
+    bad = cli(db_url, tmp_path, "demo", "--data", str(tmp_path))
+    assert bad.exit_code == 2 and "manifest.csv" in bad.output
