@@ -69,8 +69,14 @@ def build_fixed(
     spacing: float | None = None,
     workers: int = 2,
     progress: Progress | None = None,
+    purpose: str = "serving",
+    extra_params: dict[str, Any] | None = None,
 ) -> BuildReport:
-    """Build a new fixed-radius cell set of ``collection`` (one transaction)."""
+    """Build a new fixed-radius cell set of ``collection`` (one transaction).
+
+    A ``baseline`` ``purpose`` writes a set that never becomes current (``evaluate
+    --schemes``); ``extra_params`` are recorded in the set's params beside the build's own.
+    """
     radius, spacing = validate(radius, spacing)
     t0 = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -80,7 +86,9 @@ def build_fixed(
             drop_stale_scratch(pub, col.id)
             with make_scratch(engine, col.id, staged=True) as tmp:
                 seconds["stage"] = time.perf_counter() - t0
-                published, leaves = _build(engine, pub, col, tmp, radius, spacing, workers)
+                published, leaves = _build(
+                    engine, pub, col, tmp, radius, spacing, workers, purpose, extra_params or {}
+                )
                 if progress:
                     progress(f"{len(leaves):,} fixed cells of radius {radius:,.0f} m")
     seconds["total"] = time.perf_counter() - t0
@@ -95,6 +103,8 @@ def _build(
     radius: float,
     spacing: float,
     workers: int,
+    purpose: str,
+    extra_params: dict[str, Any],
 ) -> tuple[sets.SetRef, list[sets.Leaf]]:
     assert tmp.points is not None
     if tmp.n_points == 0:
@@ -116,9 +126,10 @@ def _build(
             pub,
             col,
             scheme="fixed",
-            params={"radius_m": radius, "spacing_m": spacing},
+            params={"radius_m": radius, "spacing_m": spacing, **extra_params},
             leaves=leaves,
             results=tmp.results,
             n_images=tmp.n_points,
+            purpose=purpose,
         )
     return published, leaves

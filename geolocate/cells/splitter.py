@@ -213,8 +213,14 @@ def build_dynamic(
     alternate: bool = True,
     workers: int = 2,
     progress: Progress | None = None,
+    purpose: str = "serving",
+    extra_params: dict[str, Any] | None = None,
 ) -> BuildReport:
-    """Build a new dynamic cell set of ``collection`` (one transaction, refused if busy)."""
+    """Build a new dynamic cell set of ``collection`` (one transaction, refused if busy).
+
+    A ``baseline`` ``purpose`` writes a set that never becomes current (``evaluate
+    --schemes``); ``extra_params`` are recorded in the set's params beside the build's own.
+    """
     validate(n_max, count, min_radius)
     t0 = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -237,6 +243,8 @@ def build_dynamic(
                     workers,
                     seconds,
                     progress,
+                    purpose,
+                    extra_params or {},
                 )
     seconds["total"] = time.perf_counter() - t0
     return report_of(col.name, published, tmp.n_points, leaves, levels, seconds)
@@ -254,6 +262,8 @@ def _split_staged(
     workers: int,
     seconds: dict[str, float],
     progress: Progress | None,
+    purpose: str,
+    extra_params: dict[str, Any],
 ) -> tuple[sets.SetRef, list[sets.Leaf], list[LevelReport]]:
     assert tmp.points is not None
     if tmp.n_points == 0:
@@ -295,6 +305,7 @@ def _split_staged(
         "min_radius_m": min_radius,
         "alternate": alternate,
         "root": {"x": root[0], "y": root[1], "radius_m": root[2]},
+        **extra_params,
     }
     with pub.transaction():  # the publishing transaction
         published = sets.publish(
@@ -305,6 +316,7 @@ def _split_staged(
             leaves=leaves,
             results=tmp.results,
             n_images=tmp.n_points,
+            purpose=purpose,
         )
     seconds["publish"] = time.perf_counter() - t
     return published, leaves, levels

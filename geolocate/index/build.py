@@ -1,4 +1,5 @@
-"""Build, find and load the per-cell indexes of a collection's current cell set.
+"""Build, find and load the per-cell indexes of a collection's cell sets (the current one by
+default; any set by id, e.g. an evaluation's baseline set).
 
 The catalogue row (``cell_indexes``) is the truth: it names the folder in service and the
 manifest its files must match. A build writes a new folder, commits the row that points to
@@ -57,11 +58,25 @@ def index_folder(data_dir: Path, collection_id: int) -> Path:
 
 def current_cells(conn: Connection, collection_id: int) -> list[tuple[int, int]]:
     """(cell id, feature count) of the collection's current cell set."""
+    return set_cells(conn, collection_id, None)
+
+
+def set_cells(
+    conn: Connection, collection_id: int, cell_set_id: int | None
+) -> list[tuple[int, int]]:
+    """(cell id, feature count) of a cell set of the collection (None: the current one).
+
+    Cells are immutable and shared between sets, and an index belongs to its cell, so the
+    index built for a cell serves every set that lists it.
+    """
     rows = conn.execute(
         text(
-            "SELECT cell_id, n_features FROM cell_stats WHERE collection_id = :c ORDER BY cell_id"
+            "SELECT c.id AS cell_id, c.n_features FROM cell_set_cells sc "
+            "JOIN cell_sets s ON s.id = sc.set_id JOIN cells c ON c.id = sc.cell_id "
+            "WHERE s.collection_id = :c "
+            "AND s.id = coalesce(CAST(:s AS int), current_cell_set(:c)) ORDER BY c.id"
         ),
-        {"c": collection_id},
+        {"c": collection_id, "s": cell_set_id},
     )
     return [(int(r.cell_id), int(r.n_features)) for r in rows]
 
@@ -115,23 +130,28 @@ def plan(
     which: str | list[int],
     params: IndexParams,
     verify: bool = True,
+    cell_set_id: int | None = None,
 ) -> list[tuple[int, str]]:
     """The cells to build with the reason: 'stale', 'all', or explicit cell ids.
 
+    Plans the cells of ``cell_set_id`` (a set of this collection; None: the current set).
     With ``verify``, an index that looks in order is also checked against its manifest
     (sizes and sha256): a damaged one is rebuilt.
     """
     with engine.connect() as conn:
-        cells = current_cells(conn, collection_id)
+        cells = set_cells(conn, collection_id, cell_set_id)
         if not cells:
+            if cell_set_id is not None:
+                raise NotReady(f"cell set {cell_set_id} has no cells in this collection")
             raise NotReady("the collection has no cells yet: run `geolocate cells build` first")
         known = {cell for cell, _ in cells}
         if isinstance(which, list):
             unknown = sorted(set(which) - known)
             if unknown:
                 raise ConfigError(
-                    f"cell(s) {', '.join(map(str, unknown))} are not in the current cell set "
-                    "(see `geolocate cells stats` or SELECT cell_id FROM cell_stats)"
+                    f"cell(s) {', '.join(map(str, unknown))} are not in the "
+                    + ("current cell set " if cell_set_id is None else f"cell set {cell_set_id} ")
+                    + "(see `geolocate cells stats` or SELECT cell_id FROM cell_stats)"
                 )
             return [(c, "asked for") for c in which]
         rows = index_rows(conn, sorted(known))
