@@ -9,6 +9,7 @@ from rich.console import Console
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
+from geolocate.cli.schemes import evaluate_schemes
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
 from geolocate.evaluate import runs
@@ -92,6 +93,15 @@ def evaluate(
         tuple[int, int] | None,
         typer.Option("--compare", help="Show two stored runs side by side: --compare 3 4."),
     ] = None,
+    schemes: Annotated[
+        str | None,
+        typer.Option(
+            "--schemes",
+            help="Compare cell schemes on the same queries, one stored run each: "
+            "dynamic,fixed,single (the current set; a fixed-radius grid at equal index "
+            "memory; one cell over everything). Builds missing baseline sets and indexes.",
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Measure localization on queries whose positions are known.
@@ -110,6 +120,7 @@ def evaluate(
       geolocate evaluate -c lund --queries ../shared/data/lund --prior truth:200 --json
       geolocate evaluate --list
       geolocate evaluate --compare 3 4
+      geolocate evaluate -c city --queries /tmp/city/manifest.csv --schemes dynamic,fixed,single
     """
     settings = settings_of(ctx)
     engine = open_catalogue(settings)
@@ -137,6 +148,21 @@ def evaluate(
             memory_budget=memory_budget_mb << 20,
         ),
     )
+    if schemes is not None:
+        evaluate_schemes(
+            engine,
+            settings.data_dir,
+            collection,
+            queries,
+            options,
+            schemes,
+            label=label,
+            out_dir=out_dir,
+            plot_dir=plot,
+            workers=2,
+            as_json=as_json,
+        )
+        return
     with progress_bar(not as_json) as progress:
         task = progress.add_task("localizing queries", total=None)
 

@@ -1,0 +1,73 @@
+"""`geolocate evaluate --schemes`: the same queries on dynamic, fixed and single-cell sets."""
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+from sqlalchemy import Engine
+
+from geolocate.evaluate import schemes as api
+from geolocate.evaluate.metrics import Outcome
+from geolocate.evaluate.runner import EvalOptions
+from geolocate.parallel import progress_bar
+
+out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def evaluate_schemes(
+    engine: Engine,
+    data_dir: Path,
+    collection: str,
+    queries: Path,
+    options: EvalOptions,
+    schemes: str,
+    *,
+    label: str | None,
+    out_dir: Path | None,
+    plot_dir: Path | None,
+    workers: int,
+    as_json: bool,
+) -> None:
+    """Run the comparison and print one table (or, with ``as_json``, the list of runs)."""
+    names = api.parse_schemes(schemes)
+    note = None if as_json else err.print
+    with progress_bar(not as_json) as progress:
+        task = progress.add_task("localizing queries", total=None)
+
+        def advance(_: Outcome) -> None:
+            progress.advance(task)
+
+        def on_start(n: int) -> None:
+            progress.reset(task, total=n)
+
+        report = api.evaluate_schemes(
+            engine,
+            data_dir,
+            collection,
+            queries,
+            options,
+            names,
+            label=label,
+            out_dir=out_dir,
+            plot_dir=plot_dir,
+            workers=workers,
+            note=note,
+            advance=advance,
+            on_start=on_start,
+        )
+    if as_json:
+        typer.echo(json.dumps(api.runs_json(report)))
+        return
+    for line in report.notes:
+        err.print(f"note: {line}")
+    table = Table("measure", *[r.scheme for r in report.runs], title=f"schemes on {collection}")
+    for measure, values in api.comparison_rows(report):
+        table.add_row(measure, *values)
+    out.print(table)
+    for r in report.runs:
+        out.print(f"{r.scheme}: run {r.job.run_id} ({r.label}), files in {r.job.out_dir}")
+    for f in report.plots:
+        out.print(f"plot: {f}")
