@@ -7,9 +7,9 @@ BIN := $(VENV)/bin
 setup:
 	@scripts/bootstrap.sh $(VENV)
 
-## Run the main job on the embedded PostGIS (until the demo exists: bring it up, show status).
+## The main job on the embedded PostGIS: a synthetic city through ingest, cells, indexes, evaluation.
 demo: setup
-	$(BIN)/geolocate db status
+	$(BIN)/geolocate demo
 
 ## Run the test suite against a throwaway PostGIS that the tests start themselves.
 test: setup

@@ -105,8 +105,12 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
                 collection=collection, role="db", workers=workers, progress=options.progress
             ),
         )
-        for _, error in summary.failures:
-            say(f"  skipped: {error}")
+        if summary.failures:
+            reasons = ", ".join(f"{n} {r}" for r, n in summary.failed_by_reason.items())
+            say(
+                f"  skipped {len(summary.failures)} photos ({reasons}): "
+                f"`geolocate ingest --report -c {collection}` lists them"
+            )
         n_ready, _ = _ingested(engine, collection)
 
     n_max = options.n_max or max(6, n_ready // 10)

@@ -168,7 +168,8 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert values["within 80 m @1"] == f"{100 * stored.summary.recall[1]:.1f}%"
     assert values["queries"] == "14 (1 failed)"
     assert stored.summary.precision is not None
-    assert values["precision@1 (14 with matches)"] == f"{100 * stored.summary.precision[1]:.1f}%"
+    assert values["queries with known matches"] == "14"
+    assert values["precision@1"] == f"{100 * stored.summary.precision[1]:.1f}%"
 
     # Every image is an embedded, valid, non-empty PNG: three plots and six drawings.
     sections = [s for s, _ in page.images]

@@ -15,12 +15,11 @@ def summary_rows(s: Summary) -> list[tuple[str, str]]:
     rows = [("queries", f"{s.n_queries}" + (f" ({s.n_failed} failed)" if s.n_failed else ""))]
     rows += [(f"within {s.within_m:g} m @{k}", _pct(v)) for k, v in s.recall.items()]
     if s.precision:
-        rows += [
-            (f"precision@{k} ({s.n_with_matches} with matches)", _pct(v))
-            for k, v in s.precision.items()
-        ]
+        rows.append(("queries with known matches", str(s.n_with_matches)))
+        rows += [(f"precision@{k}", _pct(v)) for k, v in s.precision.items()]
     rows += [
-        (f"error median ({s.n_estimated} estimated)", _num(s.error_median_m, " m")),
+        ("queries with an estimate", str(s.n_estimated)),
+        ("error median", _num(s.error_median_m, " m")),
         ("error 90th percentile", _num(s.error_p90_m, " m")),
         (f"answered (confidence >= {s.min_confidence:g})", _pct(s.answered)),
         (f"answers within {s.within_m:g} m", _pct(s.answered_precision)),
