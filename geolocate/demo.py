@@ -12,6 +12,7 @@ cell set, same code version). A killed demo re-run goes on where it stopped.
 
 import csv
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +64,7 @@ class DemoResult:
     summaries: dict[str, Any]  # label -> summary dict
     files: list[Path] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)  # per step
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -73,6 +75,7 @@ class DemoResult:
             "summaries": self.summaries,
             "files": [str(f) for f in self.files],
             "reused": self.reused,
+            "seconds": self.seconds,
         }
 
 
@@ -83,7 +86,10 @@ def small() -> DemoOptions:
 
 def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> DemoResult:
     reused: list[str] = []
+    seconds: dict[str, float] = {}
+    lap = _stopwatch(seconds)
     world, collection = _world(data_dir, options, say, reused)
+    lap("world")
     manifest = world / "manifest.csv"
     workers = options.workers or os.cpu_count() or 1
 
@@ -113,6 +119,7 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
             )
         n_ready, _ = _ingested(engine, collection)
 
+    lap("ingest")
     n_max = options.n_max or max(6, n_ready // 10)
     if _current_set_matches(engine, collection, n_max, n_ready):
         say(f"[3/6] cells: the current dynamic set (n_max {n_max}) covers every image")
@@ -125,6 +132,7 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
             f" to {report.max_radius_m:.0f} m"
         )
 
+    lap("cells")
     with engine.connect() as conn:
         col = catalogue.require_collection(conn, collection)
     todo = index_build.plan(engine, data_dir, col.id, "stale", IndexParams())
@@ -138,6 +146,7 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
             for _ in index_build.build_many(engine, data_dir, col.id, todo, IndexParams(), workers):
                 progress.advance(task)
 
+    lap("indexes")
     out = options.out or data_dir / "demo" / f"results-{collection}"
     variants = {"no prior": None, f"prior {options.prior_m:g} m": options.prior_m}
     run_ids: dict[str, int] = {}
@@ -173,13 +182,27 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
         run_ids[label] = stored.id
         outcomes[label] = stored.outcomes
         summaries[label] = stored.summary.as_dict()
+        lap(f"evaluate ({label})")
 
     say(f"[6/6] plots into {out}")
     files = cell_plots.write_plots(engine, out, collection)
     files += eval_plots.write_plots(outcomes, 80.0, 50, out)
     files += _example_matches(engine, collection, outcomes["no prior"], out)
     files.append(write_report(engine, run_ids["no prior"], out / "report"))
-    return DemoResult(collection, world, out, run_ids, summaries, files, reused)
+    lap("plots")
+    return DemoResult(collection, world, out, run_ids, summaries, files, reused, seconds)
+
+
+def _stopwatch(seconds: dict[str, float]) -> Callable[[str], None]:
+    """``lap(step)`` records the seconds since the previous lap (or the start) under step."""
+    last = [time.perf_counter()]
+
+    def lap(step: str) -> None:
+        now = time.perf_counter()
+        seconds[step] = round(now - last[0], 2)
+        last[0] = now
+
+    return lap
 
 
 def _advancers(

@@ -111,6 +111,8 @@ def demo(
     for measure in rows[labels[0]]:
         table.add_row(measure, *[rows[label].get(measure, "-") for label in labels])
     out.print(table)
+    steps = ", ".join(f"{step} {sec:.0f} s" for step, sec in result.seconds.items())
+    out.print(f"took {sum(result.seconds.values()):.0f} s: {steps}")
     out.print(f"plots and per-query CSVs in {result.out}:")
     for f in result.files:
         out.print(f"  {f.name}")
