@@ -9,32 +9,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from flow import cli
 from photos import manifest, shared_data, truncated
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
-from typer.testing import CliRunner
 
-from geolocate.cli import app
 from geolocate.evaluate import runs
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.report import pick_examples
 from geolocate.ingest.pipeline import IngestOptions, ingest
 
-runner = CliRunner()
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def cli(url: URL, data: Path, *args: str):  # type: ignore[no-untyped-def]
-    return runner.invoke(
-        app,
-        [
-            "--database-url",
-            url.render_as_string(hide_password=False),
-            "--data-dir",
-            str(data),
-            *args,
-        ],
-    )
 
 
 class Page(HTMLParser):

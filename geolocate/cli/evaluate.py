@@ -10,6 +10,7 @@ from rich.progress import TaskID
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
+from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
 from geolocate.cli.schemes import evaluate_schemes
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
@@ -29,9 +30,7 @@ out = Console(highlight=False, soft_wrap=True)
 
 def evaluate(
     ctx: typer.Context,
-    collection: Annotated[str, typer.Option("--collection", "-c", help="Collection name.")] = (
-        "default"
-    ),
+    collection: Collection = "default",
     queries: Annotated[
         Path | None,
         typer.Option(
@@ -76,18 +75,10 @@ def evaluate(
             "+ prior filter.",
         ),
     ] = False,
-    checks: Annotated[
-        int, typer.Option("--checks", help="FLANN leaves visited per feature.", min=1)
-    ] = MatchParams().checks,
-    max_dist: Annotated[
-        float, typer.Option("--max-dist", help="Squared L2 descriptor distance threshold.")
-    ] = DEFAULT_MAX_DIST_SQ,
-    min_confidence: Annotated[
-        float, typer.Option("--min-confidence", help="Below this an answer is 'unknown'.")
-    ] = PoolParams().unknown_below,
-    memory_budget_mb: Annotated[
-        int, typer.Option("--memory-budget", help="MB of cell indexes kept loaded.", min=1)
-    ] = DEFAULT_MEMORY_BUDGET >> 20,
+    checks: Checks = MatchParams.checks,
+    max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
+    min_confidence: MinConfidence = PoolParams.unknown_below,
+    memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
     list_runs: Annotated[
         bool, typer.Option("--list", help="List the stored runs (of --collection if given).")
     ] = False,

@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
+from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError, GeolocateError, RejectedItem
 from geolocate.index import build as index_build
@@ -30,8 +31,6 @@ index_app = typer.Typer(
     help="Per-cell FLANN indexes.\n\nExample: geolocate index build --collection lund",
     no_args_is_help=True,
 )
-
-Collection = Annotated[str, typer.Option("--collection", "-c", help="Collection name.")]
 
 
 @index_app.command("build")
@@ -108,22 +107,14 @@ def query(
         typer.Option("--prior-exif", help="Circle of this radius (m) around the photo's EXIF GPS."),
     ] = None,
     top: Annotated[int, typer.Option("--top", help="Results to show.", min=1)] = 10,
-    checks: Annotated[
-        int, typer.Option("--checks", help="FLANN leaves visited per feature.", min=1)
-    ] = MatchParams().checks,
-    max_dist: Annotated[
-        float, typer.Option("--max-dist", help="Squared L2 descriptor distance threshold.")
-    ] = DEFAULT_MAX_DIST_SQ,
-    min_confidence: Annotated[
-        float, typer.Option("--min-confidence", help="Below this the place is 'unknown'.")
-    ] = PoolParams().unknown_below,
+    checks: Checks = MatchParams.checks,
+    max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
+    min_confidence: MinConfidence = PoolParams.unknown_below,
     batch: Annotated[
         Path | None,
         typer.Option("--batch", help="A folder of photos or a file listing one path a line."),
     ] = None,
-    memory_budget_mb: Annotated[
-        int, typer.Option("--memory-budget", help="MB of cell indexes kept loaded.", min=1)
-    ] = DEFAULT_MEMORY_BUDGET >> 20,
+    memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
     as_json: Annotated[
         bool, typer.Option("--json", help="JSON (JSON Lines with --batch).")
     ] = False,

@@ -9,7 +9,6 @@ it precision@k can be measured; without it only distances can.
 """
 
 import csv
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ from PIL import Image
 
 from geolocate.errors import ConfigError, RejectedItem
 from geolocate.ingest.exif import check_position, gps_position
-from geolocate.ingest.sources import IMAGE_SUFFIXES
+from geolocate.ingest.sources import IMAGE_SUFFIXES, manifest_number
 
 
 @dataclass(frozen=True)
@@ -63,7 +62,10 @@ def _from_csv(manifest: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
                 continue
             name = (row.get("path") or "").strip()
             try:
-                lat, lon = _float(row, "lat", manifest, line), _float(row, "lon", manifest, line)
+                lat = manifest_number(row, "lat", line, manifest)
+                lon = manifest_number(row, "lon", line, manifest)
+                if lat is None or lon is None:
+                    raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
                 check_position(lat, lon, f"{manifest}:{line}")
             except RejectedItem as exc:
                 bad.append(exc)
@@ -74,19 +76,6 @@ def _from_csv(manifest: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
                 matches = frozenset(os.path.normpath(base / m.strip()) for m in listed if m.strip())
             cases.append(QueryCase(base / name, lat, lon, matches))
     return cases, bad
-
-
-def _float(row: dict[str, str], column: str, manifest: Path, line: int) -> float:
-    raw = (row.get(column) or "").strip()
-    try:
-        value = float(raw)
-    except ValueError:
-        raise RejectedItem(
-            "manifest", f"{manifest}:{line}: {column} {raw!r} is not a number"
-        ) from None
-    if not math.isfinite(value):
-        raise RejectedItem("manifest", f"{manifest}:{line}: {column} {raw!r} is not finite")
-    return value
 
 
 def _from_folder(folder: Path) -> tuple[list[QueryCase], list[RejectedItem]]:

@@ -70,7 +70,8 @@ def _folder(root: Path) -> Iterator[Item]:
                 yield Item(path=os.path.join(dirpath, name))
 
 
-def _number(row: dict[str, str], column: str, line: int, manifest: Path) -> float | None:
+def manifest_number(row: dict[str, str], column: str, line: int, manifest: Path) -> float | None:
+    """A finite number from a manifest cell; None when empty; RejectedItem naming the line."""
     raw = (row.get(column) or "").strip()
     if raw == "":
         return None
@@ -112,8 +113,8 @@ def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator
                     raise RejectedItem(
                         "manifest", f"{manifest}:{line}: row has fewer columns than the header"
                     )
-                lat = _number(row, "lat", line, manifest)
-                lon = _number(row, "lon", line, manifest)
+                lat = manifest_number(row, "lat", line, manifest)
+                lon = manifest_number(row, "lon", line, manifest)
                 if lat is None or lon is None:
                     raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
                 check_position(lat, lon, f"{manifest}:{line}")
@@ -130,8 +131,8 @@ def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator
                     path=joined,
                     lat=lat,
                     lon=lon,
-                    heading_deg=_number(row, "heading", line, manifest),
-                    alt_m=_number(row, "alt_m", line, manifest),
+                    heading_deg=manifest_number(row, "heading", line, manifest),
+                    alt_m=manifest_number(row, "alt_m", line, manifest),
                 )
             except RejectedItem as exc:
                 yield BadRow(path=name or f"{manifest}:{line}", error=exc)
