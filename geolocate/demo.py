@@ -171,7 +171,7 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
                     data_dir,
                     collection,
                     manifest,
-                    EvalOptions(prior_radius_m=radius, seed=options.seed),
+                    EvalOptions(prior_radius_m=radius, seed=options.seed, workers=workers),
                     label=f"demo: {label}",
                     out_dir=out / f"run-{'prior' if i else 'no-prior'}",
                     advance=advance,

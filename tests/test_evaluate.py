@@ -92,11 +92,22 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
     assert run.code_version.startswith("0.")
     assert tuple(stored) == (14, len([r for r in rows if r["error_m"]]))
 
-    # A second run with a simulated prior; both are listed and compared side by side.
+    # Two query processes give the same answers, query by query.
+    parallel = cli(
+        db_url, tmp_path, "evaluate", "-c", "lund", "--queries", str(shared_data() / "lund"),
+        "--within", "5", "--k", "1,2,5", "--min-confidence", "0.9", "-j", "2", "--json",
+    )  # fmt: skip
+    assert parallel.exit_code == 0, parallel.output
+    again = read_csv(Path(json.loads(parallel.stdout)["out_dir"]) / "queries.csv")
+    assert [{k: v for k, v in r.items() if k != "seconds"} for r in again] == [
+        {k: v for k, v in r.items() if k != "seconds"} for r in rows
+    ]
+
+    # A run with a simulated prior; the runs are listed and compared side by side.
     second = cli(
         db_url, tmp_path, "evaluate", "-c", "lund", "-q",
         str(shared_data() / "lund" / "manifest.csv"), "--prior", "truth:30", "--seed", "4",
-        "--ablate", "--json",
+        "--ablate", "-j", "2", "--json",
     )  # fmt: skip
     assert second.exit_code == 0, second.output
     with_prior = json.loads(second.stdout)
@@ -113,7 +124,8 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
     assert ablation["+ prior filter"]["recall"] == with_prior["recall"]
 
     listed = cli(db_url, tmp_path, "evaluate", "--list", "--json")
-    assert [r["run"] for r in json.loads(listed.stdout)] == [summary["run"], with_prior["run"]]
+    listed_ids = [r["run"] for r in json.loads(listed.stdout)]
+    assert listed_ids == [summary["run"], json.loads(parallel.stdout)["run"], with_prior["run"]]
     compared = cli(
         db_url, tmp_path, "evaluate", "--compare", str(summary["run"]), str(with_prior["run"])
     )

@@ -1,6 +1,7 @@
 """`geolocate evaluate`: localize a query set with known positions and measure it."""
 
 import json
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -79,6 +80,16 @@ def evaluate(
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
     min_confidence: MinConfidence = PoolParams.unknown_below,
     memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers",
+            "-j",
+            help="Query processes (0: all cores); each keeps --memory-budget of indexes. "
+            "Latencies then include the competition for cores.",
+            min=0,
+        ),
+    ] = 1,
     list_runs: Annotated[
         bool, typer.Option("--list", help="List the stored runs (of --collection if given).")
     ] = False,
@@ -135,6 +146,7 @@ def evaluate(
         prior_radius_m=parse_prior(prior),
         seed=seed,
         ablate=ablate,
+        workers=workers or os.cpu_count() or 1,
         query=QueryOptions(
             match=MatchParams(checks=checks, max_dist_sq=max_dist),
             pool=PoolParams(unknown_below=min_confidence),

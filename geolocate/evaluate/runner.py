@@ -15,10 +15,12 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine, text
 
+from geolocate.database import make_engine, parse_url
 from geolocate.errors import GeolocateError, RejectedItem
 from geolocate.evaluate import ablation
 from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
 from geolocate.evaluate.truth import QueryCase
+from geolocate.parallel import Pool
 from geolocate.query import prior as priors
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
 
@@ -34,6 +36,9 @@ class EvalOptions:
     ablate: bool = False
     cell_set_id: int | None = None  # None: the collection's current set
     query: QueryOptions = field(default_factory=QueryOptions)
+    # Query processes. Each loads the cell indexes it meets (memory_budget apiece), and
+    # the latencies measured then include the competition for cores.
+    workers: int = 1
 
     @property
     def prior_label(self) -> str:
@@ -79,59 +84,99 @@ def evaluate(
         memory_budget=options.query.memory_budget,
     )
     localizer = Localizer(engine, data_dir, collection, query_options, options.cell_set_id)
+    set_id = int(localizer.cell_set_id)
     match_ids = _match_ids(engine, localizer.collection.id, cases)
     if on_start is not None:
         on_start(len(cases))
-    outcomes: list[Outcome] = []
-    stage_outcomes: dict[str, list[Outcome]] = {s: [] for s in ablation.STAGES}
+    done: dict[int, tuple[Outcome, dict[str, list[Hit]] | None]] = {}
     started = time.perf_counter()
-    try:
-        for ordinal, case in enumerate(cases):
-            prior = (
-                None
-                if options.prior_radius_m is None
-                else simulated_prior(case, options.prior_radius_m, options.seed, ordinal)
-            )
-            t = time.perf_counter()
-            try:
-                if not case.photo.is_file():
-                    raise RejectedItem("missing", f"{case.photo}: no such photo")
-                result = localizer.localize(case.photo, prior)
-            except (RejectedItem, GeolocateError) as exc:
-                outcome = _failed(
-                    case, prior, str(exc), time.perf_counter() - t, bool(match_ids.get(ordinal))
-                )
-                outcomes.append(outcome)
-                for failed in stage_outcomes.values():
-                    failed.append(outcome)
-            else:
-                seconds = time.perf_counter() - t
-                ids = match_ids.get(ordinal)
-                outcome = _outcome(case, prior, result, ids, seconds)
-                outcomes.append(outcome)
-                if options.ablate:
-                    for name, hits in ablation.stage_hits(
-                        result, case, ids, top, query_options.pool
-                    ).items():
-                        stage_outcomes[name].append(_with_hits(outcome, hits))
-            if advance is not None:
-                advance(outcomes[-1])
-    finally:
+    if options.workers <= 1:
+        try:
+            for ordinal, case in enumerate(cases):
+                done[ordinal] = _one(localizer, ordinal, case, options, match_ids.get(ordinal))
+                if advance is not None:
+                    advance(done[ordinal][0])
+        finally:
+            localizer.close()
+    else:
         localizer.close()
+        url = engine.url.render_as_string(hide_password=False)
+        tasks = [(i, c, match_ids.get(i)) for i, c in enumerate(cases)]
+        with Pool(options.workers) as pool:
+            for ordinal, result in pool.map(
+                _task, tasks, url, data_dir, collection, query_options, options, set_id
+            ):
+                done[ordinal] = result
+                if advance is not None:
+                    advance(result[0])
     wall = time.perf_counter() - started
+    outcomes = [done[i][0] for i in range(len(cases))]
     summary = summarize(
         outcomes, list(options.ks), options.within_m, query_options.pool.unknown_below, wall
     )
     table = None
     if options.ablate:
         table = {}
-        for stage, stage_list in stage_outcomes.items():
-            s = summarize(stage_list, list(options.ks), options.within_m, 0.0)
+        for stage in ablation.STAGES:
+            staged = [
+                o if hits is None else _with_hits(o, hits[stage])
+                for o, hits in (done[i] for i in range(len(cases)))
+            ]
+            st = summarize(staged, list(options.ks), options.within_m, 0.0)
             table[stage] = {
-                "recall": {str(k): v for k, v in s.recall.items()},
-                "precision": {str(k): v for k, v in s.precision.items()} if s.precision else None,
+                "recall": {str(k): v for k, v in st.recall.items()},
+                "precision": {str(k): v for k, v in st.precision.items()} if st.precision else None,
             }
-    return Evaluation(outcomes, summary, table, localizer.cell_set_id)
+    return Evaluation(outcomes, summary, table, set_id)
+
+
+def _one(
+    localizer: Localizer,
+    ordinal: int,
+    case: QueryCase,
+    options: EvalOptions,
+    ids: set[int] | None,
+) -> tuple[Outcome, dict[str, list[Hit]] | None]:
+    """One query's outcome, and with ``options.ablate`` its results at each stage."""
+    prior = (
+        None
+        if options.prior_radius_m is None
+        else simulated_prior(case, options.prior_radius_m, options.seed, ordinal)
+    )
+    t = time.perf_counter()
+    try:
+        if not case.photo.is_file():
+            raise RejectedItem("missing", f"{case.photo}: no such photo")
+        result = localizer.localize(case.photo, prior)
+    except (RejectedItem, GeolocateError) as exc:
+        return _failed(case, prior, str(exc), time.perf_counter() - t, bool(ids)), None
+    outcome = _outcome(case, prior, result, ids, time.perf_counter() - t)
+    stages = None
+    if options.ablate:
+        top = localizer.options.top
+        stages = ablation.stage_hits(result, case, ids, top, localizer.options.pool)
+    return outcome, stages
+
+
+# A query process's Localizer, kept across its tasks so each index is loaded once there.
+_worker_localizers: dict[tuple[str, str, int], Localizer] = {}
+
+
+def _task(
+    task: tuple[int, QueryCase, set[int] | None],
+    url: str,
+    data_dir: Path,
+    collection: str,
+    query_options: QueryOptions,
+    options: EvalOptions,
+    set_id: int,
+) -> tuple[int, tuple[Outcome, dict[str, list[Hit]] | None]]:
+    ordinal, case, ids = task
+    key = (url, collection, set_id)
+    if key not in _worker_localizers:
+        engine = make_engine(parse_url(url))
+        _worker_localizers[key] = Localizer(engine, data_dir, collection, query_options, set_id)
+    return ordinal, _one(_worker_localizers[key], ordinal, case, options, ids)
 
 
 def _match_ids(engine: Engine, collection_id: int, cases: list[QueryCase]) -> dict[int, set[int]]:
