@@ -3,6 +3,7 @@
 import base64
 import csv
 import json
+import re
 import shutil
 from html.parser import HTMLParser
 from pathlib import Path
@@ -145,7 +146,10 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert sorted(p.name for p in out.iterdir()) == ["index.html"]
     page = parse(index)
     source = index.read_text(encoding="utf-8")
-    assert "<script" not in source and "<link" not in source and "http" not in source
+    # Nothing is fetched: no scripts, links or URLs outside the embedded images (whose
+    # base64 text can spell "http" by chance).
+    text_only = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", source)
+    assert "<script" not in text_only and "<link" not in text_only and "http" not in text_only
     assert "a &lt;b&gt;" in source and "<b>" not in source  # the label is escaped
 
     # The summary table shows the stored summary.
