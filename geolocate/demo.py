@@ -18,8 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from rich.progress import Progress, TaskID
 from sqlalchemy import Engine, text
 
 from geolocate.cells import plots as cell_plots
@@ -29,14 +27,13 @@ from geolocate.evaluate import plots as eval_plots
 from geolocate.evaluate import runs
 from geolocate.evaluate.job import run_evaluation
 from geolocate.evaluate.metrics import Outcome
-from geolocate.evaluate.report import write_report
+from geolocate.evaluate.report import draw_top_match, max_side_of, write_report
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.index import build as index_build
 from geolocate.index.flann import IndexParams
 from geolocate.ingest import catalogue
 from geolocate.ingest.pipeline import IngestOptions, ingest
-from geolocate.parallel import progress_bar
-from geolocate.query.draw import draw_pairs
+from geolocate.parallel import counted_task, progress_bar
 
 Say = Callable[[str], None]
 
@@ -152,8 +149,9 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
     run_ids: dict[str, int] = {}
     outcomes: dict[str, list[Outcome]] = {}
     summaries: dict[str, Any] = {}
+    n_queries = _rows(manifest, "query")
     for i, (label, radius) in enumerate(variants.items()):
-        say(f"[5/6] evaluate ({label}): {_rows(manifest, 'query')} queries")
+        say(f"[5/6] evaluate ({label}): {n_queries} queries")
         stored = (
             None
             if options.fresh
@@ -164,8 +162,7 @@ def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> 
             reused.append(f"run {stored.id}")
         else:
             with progress_bar(options.progress) as progress:
-                task = progress.add_task("localizing queries", total=None)
-                advance, on_start = _advancers(progress, task)
+                advance, on_start = counted_task(progress, "localizing queries")
                 job = run_evaluation(
                     engine,
                     data_dir,
@@ -203,12 +200,6 @@ def _stopwatch(seconds: dict[str, float]) -> Callable[[str], None]:
         last[0] = now
 
     return lap
-
-
-def _advancers(
-    progress: Progress, task: TaskID
-) -> tuple[Callable[[Outcome], None], Callable[[int], None]]:
-    return (lambda _: progress.advance(task)), (lambda n: progress.update(task, total=n))
 
 
 def _world(data_dir: Path, options: DemoOptions, say: Say, reused: list[str]) -> tuple[Path, str]:
@@ -297,7 +288,7 @@ def _stored_run(
     version = runs.code_version()
     if version.endswith(".dirty"):
         return None
-    prior = "none" if radius is None else f"truth:{radius:g}"
+    prior = EvalOptions(prior_radius_m=radius).prior_label
     with engine.connect() as conn:
         current = conn.execute(
             text("SELECT current_cell_set(id) FROM collections WHERE name = :n"),
@@ -321,23 +312,9 @@ def _example_matches(
 ) -> list[Path]:
     """The query beside its top result for the ``count`` best-scoring right answers."""
     with engine.connect() as conn:
-        params = conn.execute(
-            text("SELECT feature_params FROM collections WHERE name = :n"), {"n": collection}
-        ).scalar_one()
+        max_side = max_side_of(conn, collection)
     right = [o for o in outcomes if o.results and o.top_match and o.results[0].distance_m <= 80]
     right.sort(key=lambda o: -o.results[0].score)
-    files = []
-    for i, o in enumerate(right[:count], 1):
-        top = o.results[0]
-        label = f"{top.score} inliers, {top.distance_m:.0f} m from the truth"
-        files.append(
-            draw_pairs(
-                Path(o.photo),
-                Path(top.path),
-                np.asarray(o.top_match, dtype=float),
-                label,
-                out / f"match_{i}.png",
-                int(params["max_side"]),
-            )
-        )
-    return files
+    return [
+        draw_top_match(o, max_side, out / f"match_{i}.png") for i, o in enumerate(right[:count], 1)
+    ]

@@ -12,6 +12,7 @@ from rich.progress import (
     Progress,
     ProgressColumn,
     Task,
+    TaskID,
     TaskProgressColumn,
     TextColumn,
     TimeElapsedColumn,
@@ -84,3 +85,25 @@ def progress_bar(enabled: bool) -> Progress:
         disable=not enabled,
         transient=False,
     )
+
+
+def counted_task(
+    progress: Progress, description: str
+) -> tuple[Callable[[object], None], Callable[[int], None]]:
+    """``(advance, start)`` callbacks for a job that learns its size late (an evaluation).
+
+    ``start(n)`` shows the bar (after the job's checks passed, so an error comes alone)
+    and, called again, resets it for the next run; ``advance(item)`` counts one done.
+    """
+    tasks: list[TaskID] = []
+
+    def start(n: int) -> None:
+        if tasks:
+            progress.reset(tasks[0], total=n)
+        else:
+            tasks.append(progress.add_task(description, total=n))
+
+    def advance(_: object) -> None:
+        progress.advance(tasks[0])
+
+    return advance, start

@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import TaskID
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
@@ -17,11 +16,10 @@ from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
 from geolocate.evaluate import runs
 from geolocate.evaluate.job import EvaluationJob, parse_ks, parse_prior, run_evaluation
-from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.evaluate.tables import ablation_rows, summary_rows
+from geolocate.evaluate.tables import ablation_rows, pct, summary_rows
 from geolocate.evaluate.truth import load_queries
-from geolocate.parallel import progress_bar
+from geolocate.parallel import counted_task, progress_bar
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
 from geolocate.query.pool import PoolParams
@@ -170,14 +168,7 @@ def evaluate(
         return
     cases, skipped = load_queries(queries)  # bad input fails before any progress bar
     with progress_bar(not as_json) as progress:
-        tasks: list[TaskID] = []
-
-        def advance(_: Outcome) -> None:
-            progress.advance(tasks[0])
-
-        def start(n: int) -> None:
-            tasks.append(progress.add_task("localizing queries", total=n))
-
+        advance, start = counted_task(progress, "localizing queries")
         job = run_evaluation(
             engine,
             settings.data_dir,
@@ -258,8 +249,8 @@ def _print_list(stored: list[runs.StoredRun], as_json: bool) -> None:
             r.label or "",
             str(r.params.get("prior", "")),
             str(r.n_queries),
-            _pct(s.recall.get(1)),
-            _pct(s.recall.get(5)),
+            pct(s.recall.get(1)),
+            pct(s.recall.get(5)),
             "-" if s.error_median_m is None else f"{s.error_median_m:.1f} m",
         )
     out.print(table)
@@ -290,7 +281,3 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
     for m in measures:
         table.add_row(m, *[rows.get(m, "-") for rows in per_run])
     out.print(table)
-
-
-def _pct(value: float | None) -> str:
-    return "-" if value is None else f"{100 * value:.1f}%"

@@ -9,9 +9,8 @@ from rich.table import Table
 from sqlalchemy import Engine
 
 from geolocate.evaluate import schemes as api
-from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.parallel import progress_bar
+from geolocate.parallel import counted_task, progress_bar
 
 out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -35,14 +34,7 @@ def evaluate_schemes(
     names = api.parse_schemes(schemes)
     note = None if as_json else err.print
     with progress_bar(not as_json) as progress:
-        task = progress.add_task("localizing queries", total=None)
-
-        def advance(_: Outcome) -> None:
-            progress.advance(task)
-
-        def on_start(n: int) -> None:
-            progress.reset(task, total=n)
-
+        advance, on_start = counted_task(progress, "localizing queries")
         report = api.evaluate_schemes(
             engine,
             data_dir,

@@ -10,11 +10,13 @@ Stages 1 and 2 see only the images that reached verification (the ``verify_top``
 best-voted of each cell), so a single cell offers at most that many results.
 """
 
+from dataclasses import replace
+
 from geolocate.evaluate.metrics import Hit, metres
 from geolocate.evaluate.truth import QueryCase
 from geolocate.query.match import ImageMatch
 from geolocate.query.pipeline import QueryResult
-from geolocate.query.pool import Place, PoolParams
+from geolocate.query.pool import Place, PoolParams, pool, rank
 
 STAGES = ("single cell", "pooled cells", "+ verification", "+ prior filter")
 
@@ -29,16 +31,11 @@ def stage_hits(
     """The top results of each stage for one query."""
     per_cell, places = result.per_cell, result.places
 
-    def hits(ranked: list[ImageMatch], filtered: bool = False) -> list[Hit]:
-        out: list[Hit] = []
-        for m in ranked:
-            place = places.get(m.image_id)
-            if place is None or (filtered and not place.in_prior):
-                continue
-            out.append(_hit(len(out) + 1, m, place, case, match_ids))
-            if len(out) == top:
-                break
-        return out
+    def hits(ranked: list[ImageMatch]) -> list[Hit]:
+        found = [m for m in ranked if m.image_id in places]
+        return [
+            to_hit(i, m, places[m.image_id], case, match_ids) for i, m in enumerate(found[:top], 1)
+        ]
 
     def by_votes(matches: list[ImageMatch]) -> list[ImageMatch]:
         return sorted(matches, key=lambda m: (-m.votes, m.image_id))
@@ -48,31 +45,26 @@ def stage_hits(
         key=lambda c: (-max(m.votes for m in per_cell[c]), c),
         default=None,
     )
-    single = by_votes(per_cell[best_cell]) if best_cell is not None else []
     most_votes: dict[int, ImageMatch] = {}
-    most_inliers: dict[int, ImageMatch] = {}
     for matches in per_cell.values():
         for m in matches:
             if m.image_id not in most_votes or m.votes > most_votes[m.image_id].votes:
                 most_votes[m.image_id] = m
-            if m.inliers >= pool_params.min_inliers and (
-                m.image_id not in most_inliers
-                or (m.inliers, m.votes)
-                > (most_inliers[m.image_id].inliers, most_inliers[m.image_id].votes)
-            ):
-                most_inliers[m.image_id] = m
-    verified = sorted(most_inliers.values(), key=lambda m: (-m.inliers, -m.votes, m.image_id))
+    # Verification and pooling as the query does them, with the post-filter switched off.
+    unfiltered = {i: replace(p, in_prior=True) for i, p in places.items()}
+    verified = rank(pool(per_cell, pool_params), unfiltered)
     return {
-        STAGES[0]: hits(single),
+        STAGES[0]: hits(by_votes(per_cell[best_cell]) if best_cell is not None else []),
         STAGES[1]: hits(by_votes(list(most_votes.values()))),
-        STAGES[2]: hits(verified),
-        STAGES[3]: hits(verified, filtered=True),
+        STAGES[2]: hits([r.match for r in verified]),
+        STAGES[3]: hits([r.match for r in result.ranked]),  # the full query
     }
 
 
-def _hit(
+def to_hit(
     rank: int, m: ImageMatch, place: Place, case: QueryCase, match_ids: set[int] | None
 ) -> Hit:
+    """A ranked result as an evaluation records it: with its distance to the truth."""
     return Hit(
         rank=rank,
         image_id=m.image_id,

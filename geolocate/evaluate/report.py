@@ -78,7 +78,7 @@ def make_report(
     """:func:`write_report`, also saying which plots and examples the page holds."""
     with engine.connect() as conn:
         run = runs.load(conn, run_id)
-        max_side = _max_side(conn, run.collection)
+        max_side = max_side_of(conn, run.collection)
     report = Report(run_id, out_dir / "index.html")
     with tempfile.TemporaryDirectory(prefix="geolocate-report-") as tmp:
         work = Path(tmp)
@@ -97,7 +97,7 @@ def make_report(
     return report
 
 
-def _max_side(conn: Connection, collection: str) -> int:
+def max_side_of(conn: Connection, collection: str) -> int:
     """The collection's feature ``max_side``: the frame its stored keypoints are in."""
     params = conn.execute(
         text("SELECT feature_params FROM collections WHERE name = :n"), {"n": collection}
@@ -143,10 +143,8 @@ def _drawing(outcome: Outcome, max_side: int, target: Path) -> tuple[str | None,
     for what, path in (("query photo", outcome.photo), ("database photo", top.path)):
         if not Path(path).is_file():
             return None, f"no drawing: the {what} {path} is not on disk"
-    pairs = np.asarray(outcome.top_match or [], dtype=float).reshape(-1, 4)
-    label = f"#1: {top.score} inliers / {top.votes} votes, {top.distance_m:.0f} m from truth"
     try:
-        draw_pairs(Path(outcome.photo), Path(top.path), pairs, label, target, max_side)
+        draw_top_match(outcome, max_side, target)
     except (GeolocateError, OSError) as exc:
         return None, f"no drawing: {exc}"
     image = cv2.imread(str(target), cv2.IMREAD_COLOR)
@@ -160,6 +158,14 @@ def _drawing(outcome: Outcome, max_side: int, target: Path) -> tuple[str | None,
     if not ok:
         return None, "no drawing: PNG encoding failed"
     return _data_uri(png.tobytes()), None
+
+
+def draw_top_match(outcome: Outcome, max_side: int, target: Path) -> Path:
+    """The query beside its top result, with the stored inlier pairs, as a PNG."""
+    top = outcome.results[0]
+    pairs = np.asarray(outcome.top_match or [], dtype=float).reshape(-1, 4)
+    label = f"#1: {top.score} inliers / {top.votes} votes, {top.distance_m:.0f} m from truth"
+    return draw_pairs(Path(outcome.photo), Path(top.path), pairs, label, target, max_side)
 
 
 def _data_uri(png: bytes) -> str:

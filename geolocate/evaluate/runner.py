@@ -1,7 +1,8 @@
 """Localize every query of a set against a collection and record what happened.
 
-One :class:`~geolocate.query.pipeline.Localizer` serves the whole run, so each cell index is
-loaded once (within the memory budget). A query that fails (unreadable photo, no features)
+One :class:`~geolocate.query.pipeline.Localizer` serves the whole run (one per query
+process with ``workers``), so each cell index is loaded once there (within the memory
+budget). A query that fails (unreadable photo, no features)
 is recorded with its reason and counts as a miss; the run goes on.
 """
 
@@ -206,17 +207,7 @@ def _outcome(
     seconds: float,
 ) -> Outcome:
     hits = [
-        Hit(
-            rank=i,
-            image_id=r.image_id,
-            path=r.place.path,
-            lat=r.place.lat,
-            lon=r.place.lon,
-            score=r.inliers,
-            votes=r.votes,
-            distance_m=round(metres(r.place.lat, r.place.lon, case.lat, case.lon), 2),
-            is_match=None if match_ids is None else r.image_id in match_ids,
-        )
+        ablation.to_hit(i, r.match, r.place, case, match_ids)
         for i, r in enumerate(result.ranked, 1)
     ]
     est = result.estimate

@@ -56,11 +56,6 @@ def index_folder(data_dir: Path, collection_id: int) -> Path:
     return data_dir / "indexes" / f"collection-{collection_id}"
 
 
-def current_cells(conn: Connection, collection_id: int) -> list[tuple[int, int]]:
-    """(cell id, feature count) of the collection's current cell set."""
-    return set_cells(conn, collection_id, None)
-
-
 def set_cells(
     conn: Connection, collection_id: int, cell_set_id: int | None
 ) -> list[tuple[int, int]]:
