@@ -1,9 +1,15 @@
-"""Matching one query against one cell index: kNN votes, filters, fundamental-matrix RANSAC.
+"""Matching one query against database features: kNN votes, filters, fundamental-matrix RANSAC.
 
 Section 2 of the cell paper: N=4 approximate neighbours per query feature, kept when the
 (squared) L2 distance is under a threshold and the keypoint orientations differ by at most
 0.2 rad; votes per database image; the best-voted images are verified by estimating a
 fundamental matrix and counting its inliers.
+
+The steps are separate functions so that any neighbour search can feed them: a cell's
+FLANN index (:func:`match_cell`), or the merged neighbours of several kd-tree partitions
+(IKdt/DKdt, :mod:`geolocate.distributed`):
+
+    neighbours (rows, distances) → :func:`correspondences` → :func:`candidates` → :func:`verify`
 """
 
 from dataclasses import dataclass
@@ -49,8 +55,86 @@ class CellStats:
     candidates: int  # images verified
 
 
+@dataclass(frozen=True)
+class Correspondences:
+    """Query-to-database feature pairs that passed the distance and rotation filters.
+
+    ``db_key`` identifies the database feature uniquely within one search (a row of the
+    index, or a (partition, row) pair folded into one integer), for the one-to-one rule.
+    """
+
+    q_idx: np.ndarray  # int64: query feature
+    db_key: np.ndarray  # int64: database feature
+    dist: np.ndarray  # float32: squared L2
+    db: np.ndarray  # ROW_DTYPE: image id and keypoint of the database feature
+
+    def __len__(self) -> int:
+        return len(self.q_idx)
+
+
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def correspondences(
+    query: np.ndarray,
+    db_rows: np.ndarray,
+    db_key: np.ndarray,
+    dist: np.ndarray,
+    params: MatchParams,
+) -> tuple[Correspondences, CellStats]:
+    """Filter neighbours by distance, then by rotation.
+
+    ``db_rows``, ``db_key`` and ``dist`` have shape (n_query, k): the k neighbours of each
+    query feature (ROW_DTYPE records, unique database keys, squared distances). A row
+    whose ``db_key`` is negative is no neighbour (a partition held fewer than k).
+    """
+    q_idx = np.repeat(np.arange(len(query)), db_rows.shape[1])
+    keys, d, rows = db_key.ravel(), dist.ravel(), db_rows.ravel()
+    keep = (d <= params.max_dist_sq) & (keys >= 0)
+    after_distance = int(keep.sum())
+    q_idx, keys, d, rows = q_idx[keep], keys[keep], d[keep], rows[keep]
+    turn = np.abs(wrap_angle(query["angle"][q_idx] - rows["angle"]))
+    keep = turn <= params.max_rotation
+    found = Correspondences(q_idx[keep], keys[keep], d[keep], rows[keep])
+    return found, CellStats(db_key.size, after_distance, len(found), 0)
+
+
+def candidates(corr: Correspondences, params: MatchParams) -> list[tuple[int, int]]:
+    """(image id, votes) of the ``verify_top`` best-voted images with enough votes."""
+    if len(corr) == 0:
+        return []
+    ids, votes = np.unique(corr.db["image_id"], return_counts=True)
+    order = np.lexsort((ids, -votes))  # most votes first, ties by id: deterministic
+    return [
+        (int(ids[i]), int(votes[i]))
+        for i in order[: params.verify_top]
+        if votes[i] >= params.min_matches
+    ]
+
+
+def verify(
+    query: np.ndarray, corr: Correspondences, chosen: list[tuple[int, int]], params: MatchParams
+) -> list[ImageMatch]:
+    """Fundamental-matrix RANSAC on each chosen image's correspondences; best first."""
+    image_ids = corr.db["image_id"]
+    results = []
+    for image_id, n_votes in chosen:
+        sel = np.flatnonzero(image_ids == image_id)
+        sel = _one_to_one(corr.q_idx[sel], corr.db_key[sel], corr.dist[sel], sel)
+        inliers = _fundamental_inliers(query, corr, sel, params)
+        kept = sel[inliers]
+        results.append(
+            ImageMatch(
+                image_id=image_id,
+                votes=n_votes,
+                inliers=int(inliers.sum()),
+                query_idx=corr.q_idx[kept],
+                db_xy=np.stack([corr.db["x"][kept], corr.db["y"][kept]], axis=1),
+            )
+        )
+    results.sort(key=lambda m: (-m.inliers, -m.votes, m.image_id))
+    return results
 
 
 def match_cell(
@@ -60,63 +144,31 @@ def match_cell(
     if len(query) == 0 or len(index) == 0:
         return [], CellStats(0, 0, 0, 0)
     nn, dist = index.search(query["desc"], params.k, params.checks)
-    q_idx = np.repeat(np.arange(len(query)), nn.shape[1])
-    rows = nn.ravel()
-    keep = dist.ravel() <= params.max_dist_sq
-    after_distance = int(keep.sum())
-    q_idx, rows, d = q_idx[keep], rows[keep], dist.ravel()[keep]
-    db = index.rows[rows]
-    turn = np.abs(wrap_angle(query["angle"][q_idx] - db["angle"]))
-    keep = turn <= params.max_rotation
-    q_idx, rows, d, db = q_idx[keep], rows[keep], d[keep], db[keep]
-    stats = CellStats(nn.size, after_distance, int(keep.sum()), 0)
-    if len(rows) == 0:
-        return [], stats
-
-    image_ids = db["image_id"]
-    ids, votes = np.unique(image_ids, return_counts=True)
-    order = np.lexsort((ids, -votes))  # most votes first, ties by id: deterministic
-    candidates = [
-        (int(ids[i]), int(votes[i]))
-        for i in order[: params.verify_top]
-        if votes[i] >= params.min_matches
-    ]
-    results = []
-    for image_id, n_votes in candidates:
-        sel = np.flatnonzero(image_ids == image_id)
-        sel = _one_to_one(q_idx[sel], rows[sel], d[sel], sel)
-        inliers = _fundamental_inliers(query, db, q_idx, sel, params)
-        results.append(
-            ImageMatch(
-                image_id=image_id,
-                votes=n_votes,
-                inliers=int(inliers.sum()),
-                query_idx=q_idx[sel][inliers],
-                db_xy=np.stack([db["x"][sel][inliers], db["y"][sel][inliers]], axis=1),
-            )
-        )
-    results.sort(key=lambda m: (-m.inliers, -m.votes, m.image_id))
+    corr, stats = correspondences(query, index.rows[nn], nn.astype(np.int64), dist, params)
+    chosen = candidates(corr, params)
+    results = verify(query, corr, chosen, params)
     return results, CellStats(
-        stats.correspondences, stats.after_distance, stats.after_rotation, len(candidates)
+        stats.correspondences, stats.after_distance, stats.after_rotation, len(chosen)
     )
 
 
-def _one_to_one(q_idx: np.ndarray, rows: np.ndarray, d: np.ndarray, sel: np.ndarray) -> np.ndarray:
+def _one_to_one(q_idx: np.ndarray, keys: np.ndarray, d: np.ndarray, sel: np.ndarray) -> np.ndarray:
     """Keep, per query feature and per database feature, only the closest pairing."""
     order = np.argsort(d, kind="stable")
     _, first_q = np.unique(q_idx[order], return_index=True)
     kept = order[first_q]
-    _, first_r = np.unique(rows[kept], return_index=True)
+    _, first_r = np.unique(keys[kept], return_index=True)
     return np.sort(sel[kept[first_r]])
 
 
 def _fundamental_inliers(
-    query: np.ndarray, db: np.ndarray, q_idx: np.ndarray, sel: np.ndarray, params: MatchParams
+    query: np.ndarray, corr: Correspondences, sel: np.ndarray, params: MatchParams
 ) -> np.ndarray:
     if len(sel) < params.min_matches:
         return np.zeros(len(sel), dtype=bool)
-    pq = np.stack([query["x"][q_idx[sel]], query["y"][q_idx[sel]]], axis=1).astype(np.float32)
-    pd = np.stack([db["x"][sel], db["y"][sel]], axis=1).astype(np.float32)
+    q = corr.q_idx[sel]
+    pq = np.stack([query["x"][q], query["y"][q]], axis=1).astype(np.float32)
+    pd = np.stack([corr.db["x"][sel], corr.db["y"][sel]], axis=1).astype(np.float32)
     try:
         _, mask = cv2.findFundamentalMat(
             pq,
