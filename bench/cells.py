@@ -105,12 +105,17 @@ def peak_mib() -> float:
 
 
 def run_sql(url: str, name: str, n_max: int, workers: int, out: Any) -> None:
-    from geolocate.cells import build_dynamic, cell_stats
+    from geolocate.cells import DynamicOptions, build_dynamic, cell_stats
     from geolocate.database import make_engine, parse_url
+    from geolocate.workspace import Workspace
 
     engine = make_engine(parse_url(url))
     t = time.perf_counter()
-    report = build_dynamic(engine, name, n_max=n_max, workers=workers)
+    report = build_dynamic(
+        Workspace(engine, Path("/nonexistent"), name),
+        DynamicOptions(n_max=n_max, connections=workers),
+        overwrite=True,
+    )
     wall = time.perf_counter() - t
     stats = cell_stats(engine, name)
     out.put(

@@ -27,6 +27,7 @@ from geolocate.config import Settings
 from geolocate.database import open_catalogue
 from geolocate.embedded import EmbeddedCluster
 from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.workspace import Workspace
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -101,10 +102,9 @@ def main() -> None:
             raw.append(args.photos / (time.perf_counter() - t0))
             t0 = time.perf_counter()
             summary = ingest(
-                engine,
-                root,
+                Workspace(engine, root, f"photos{run}"),
                 [root / "photos"],
-                IngestOptions(collection=f"photos{run}", workers=args.workers, progress=False),
+                IngestOptions(workers=args.workers),
             )
             ours.append(args.photos / (time.perf_counter() - t0))
             assert summary.ingested == args.photos, summary.as_dict()
@@ -130,19 +130,17 @@ def main() -> None:
         make_manifest(manifest, args.positions)
         t0 = time.perf_counter()
         summary = ingest(
-            engine,
-            root,
+            Workspace(engine, root, "positions"),
             [manifest],
-            IngestOptions(collection="positions", positions_only=True, progress=False),
+            IngestOptions(positions_only=True),
         )
         elapsed = time.perf_counter() - t0
         assert summary.ingested == args.positions, summary.as_dict()
         t0 = time.perf_counter()
         again = ingest(
-            engine,
-            root,
+            Workspace(engine, root, "positions"),
             [manifest],
-            IngestOptions(collection="positions", positions_only=True, progress=False),
+            IngestOptions(positions_only=True),
         )
         repeat = time.perf_counter() - t0
         assert again.present == args.positions

@@ -32,6 +32,7 @@ from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.query.match import MatchParams, match_cell
 from geolocate.query.pipeline import Localizer, QueryOptions
 from geolocate.query.prior import circle
+from geolocate.workspace import Workspace
 
 
 def rss_bytes() -> int:
@@ -76,10 +77,9 @@ def main() -> None:
         engine = open_catalogue(settings)
         t0 = time.perf_counter()
         ingest(
-            engine,
-            root,
+            Workspace(engine, root, "city"),
             [city / "manifest.csv"],
-            IngestOptions(collection="city", role="db", progress=False),
+            IngestOptions(role="db"),
         )
         t_ingest = time.perf_counter() - t0
         base = ["--data-dir", str(root)]
@@ -133,7 +133,7 @@ def main() -> None:
         )
         index.close()
 
-        localizer = Localizer(engine, root, "city", QueryOptions())
+        localizer = Localizer(Workspace(engine, root, "city"), QueryOptions())
         truth = {}
         import csv
 

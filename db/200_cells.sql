@@ -80,10 +80,18 @@ COMMENT ON VIEW cell_stats IS
     'one row per cell of the current set of each collection; index_status: built, stale '
     '(members changed since the index was built) or missing';
 
--- Cells of the current sets whose circles intersect a prior region (WGS84; SRID 0 is read
--- as WGS84). Exact for circles: the prior is transformed into each collection's SRID and a
--- cell matches when its centre lies within radius_m of the prior geometry.
-CREATE OR REPLACE FUNCTION cells_for_prior(prior geometry, collection_name text DEFAULT NULL)
+-- Cells whose circles intersect a prior region (WGS84; SRID 0 is read as WGS84), of each
+-- collection's current set, or of one given set (`cell_set`, any purpose: baseline sets of
+-- `evaluate --schemes` too). Exact for circles: the prior is transformed into the
+-- collection's SRID and a cell matches when its centre lies within radius_m + within_m of
+-- it; `within_m` lets a circle prior stay a point and a radius (geolocate's query does so).
+DROP FUNCTION IF EXISTS cells_for_prior(geometry, text);
+CREATE OR REPLACE FUNCTION cells_for_prior(
+    prior geometry,
+    collection_name text DEFAULT NULL,
+    within_m double precision DEFAULT 0,
+    cell_set integer DEFAULT NULL
+)
 RETURNS TABLE (
     cell_id integer,
     collection_id integer,
@@ -101,15 +109,18 @@ LANGUAGE sql STABLE PARALLEL SAFE AS $$
     FROM collections c
     CROSS JOIN p
     CROSS JOIN LATERAL (SELECT ST_Transform(p.g, c.srid) AS g) t
-    JOIN cell_sets s ON s.id = current_cell_set(c.id)
+    JOIN cell_sets s ON s.collection_id = c.id
+        AND s.id = coalesce(cell_set, current_cell_set(c.id))
     JOIN cell_set_cells sc ON sc.set_id = s.id
     JOIN cells cl ON cl.id = sc.cell_id
     WHERE (collection_name IS NULL OR c.name = collection_name)
       -- index prefilter: the circle polygon's box (its vertices include the four extreme
-      -- points of the circle) widened by a metre against rounding; then the exact test
-      AND cl.circle && ST_Expand(t.g, 1.0)
-      AND ST_DWithin(cl.centre, t.g, cl.radius_m)
+      -- points of the circle) widened by within_m and a metre against rounding; then the
+      -- exact test
+      AND cl.circle && ST_Expand(t.g, within_m + 1.0)
+      AND ST_DWithin(cl.centre, t.g, cl.radius_m + within_m)
     ORDER BY cl.collection_id, cl.id
 $$;
-COMMENT ON FUNCTION cells_for_prior(geometry, text) IS
-    'cells of the current set(s) intersecting a WGS84 prior geometry (exact for circles)';
+COMMENT ON FUNCTION cells_for_prior(geometry, text, double precision, integer) IS
+    'cells of the current set(s), or of one given set, intersecting a WGS84 prior geometry '
+    '(exact for circles; within_m widens the prior, e.g. by a circle prior''s radius)';

@@ -1,4 +1,20 @@
-"""geolocate: where was this photo taken? Cell-based image localization over PostGIS and FLANN."""
+"""geolocate: where was this photo taken? Cell-based image localization over PostGIS and FLANN.
+
+How the house is built, before you read the code: data flows through five stages —
+**ingest** (``ingest/``: photos and positions into the catalogue, SIFT into feature shards)
+→ **cells** (``cells/``: overlapping circles over the images) → **index** (``index/``: one
+kd-tree forest per cell, on disk, verified before use) → **query** (``query/``: kNN votes,
+filters, RANSAC, pooling) → **evaluate** (``evaluate/``: measures, runs, report). Every stage
+is called the same way: a :class:`~geolocate.workspace.Workspace` (engine, data folder,
+collection) and a frozen options object in, a report out, progress through one
+:data:`~geolocate.progress.Progress` callback; each decides itself what is already done.
+Every question the stages share — the collection and its feature settings, the current or
+a named cell set, ``cells_for_prior``, advisory locks, evaluation runs — is asked through
+one layer, ``catalogue/``, below the stages. The library never prints and never names a
+command-line flag: ``cli/`` parses options, draws progress on stderr, maps library errors
+to flags and exit codes, and prints results on stdout. Below everything: ``config``
+(settings), ``database``/``embedded``/``schema`` (the PostGIS catalogue), ``features/``.
+"""
 
 from importlib.metadata import PackageNotFoundError, version
 

@@ -4,38 +4,34 @@ world (synthetic city, or a folder of real photos with a manifest) → ingest th
 images → dynamic cells → one index per cell → evaluate the queries without and with a
 simulated GPS prior → summary table and plots.
 
-Every step reuses what an earlier run left: the rendered city (complete once its
-``world.json`` exists), the ingested images (content hashes), the cell set (same n_max and
-the same images), the indexes (not stale), and the evaluation runs (same parameters, same
-cell set, same code version). A killed demo re-run goes on where it stopped.
+The demo is a list of stage calls; every stage reuses what an earlier run left (the stage
+contract): the rendered city (complete once its ``world.json`` exists), the ingested
+images (and the photos that failed before), the cell set (same n_max over the same
+images), the indexes (not stale), and the evaluation runs (same parameters, cells and
+code version). A killed demo re-run goes on where it stopped.
 """
 
 import csv
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, text
-
+from geolocate.catalogue import collections
+from geolocate.cells import DynamicOptions, build_dynamic
 from geolocate.cells import plots as cell_plots
-from geolocate.cells.splitter import build_dynamic
-from geolocate.errors import ConfigError
+from geolocate.errors import ConfigError, InvalidOption
 from geolocate.evaluate import plots as eval_plots
-from geolocate.evaluate import runs
 from geolocate.evaluate.job import run_evaluation
 from geolocate.evaluate.metrics import Outcome
-from geolocate.evaluate.report import draw_top_match, max_side_of, write_report
+from geolocate.evaluate.report import draw_top_match, write_report
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.index import build as index_build
-from geolocate.index.flann import IndexParams
-from geolocate.ingest import catalogue
+from geolocate.index.build import IndexOptions, build_indexes
 from geolocate.ingest.pipeline import IngestOptions, ingest
-from geolocate.parallel import counted_task, progress_bar
-
-Say = Callable[[str], None]
+from geolocate.parallel import workers_or_all
+from geolocate.progress import Progress, note, silent
+from geolocate.workspace import Workspace
 
 
 @dataclass(frozen=True)
@@ -49,7 +45,6 @@ class DemoOptions:
     out: Path | None = None  # None: <data folder>/demo/results-<collection>
     workers: int = 0  # 0: all cores
     fresh: bool = False  # evaluate again even if the same runs are stored
-    progress: bool = True
 
 
 @dataclass
@@ -81,111 +76,76 @@ def small() -> DemoOptions:
     return DemoOptions(images=240, queries=16, seed=11)
 
 
-def run_demo(engine: Engine, data_dir: Path, options: DemoOptions, say: Say) -> DemoResult:
+def run_demo(ws: Workspace, options: DemoOptions, progress: Progress = silent) -> DemoResult:
+    """The whole flow on one world, as a list of stage calls; each reuses what is done."""
     reused: list[str] = []
     seconds: dict[str, float] = {}
     lap = _stopwatch(seconds)
-    world, collection = _world(data_dir, options, say, reused)
+    world, collection = _world(ws.data_dir, options, progress, reused)
+    ws = ws.on(collection)
     lap("world")
     manifest = world / "manifest.csv"
-    workers = options.workers or os.cpu_count() or 1
+    workers = workers_or_all(options.workers)
 
-    n_db = _rows(manifest, "db")
-    n_ready, n_failed = _ingested(engine, collection)
-    if n_ready + n_failed >= n_db:
-        say(
-            f"[2/6] ingest: {n_ready} database images of {collection!r} already stored"
-            + (f" ({n_failed} failed before: `geolocate ingest --report`)" if n_failed else "")
-        )
+    note(progress, f"[2/6] ingest: the database images into collection {collection!r}")
+    summary = ingest(
+        ws, [manifest], IngestOptions(role="db", workers=workers, retry_failed=False), progress
+    )
+    if summary.failures:
+        reasons = ", ".join(f"{n} {r}" for r, n in summary.failed_by_reason.items())
+        note(progress, f"  skipped {len(summary.failures)} photos ({reasons})")
+    if summary.ingested == 0 and not summary.failures:
         reused.append("ingest")
-    else:
-        say(f"[2/6] ingest: {n_db - n_ready} database images into collection {collection!r}")
-        summary = ingest(
-            engine,
-            data_dir,
-            [manifest],
-            IngestOptions(
-                collection=collection, role="db", workers=workers, progress=options.progress
-            ),
-        )
-        if summary.failures:
-            reasons = ", ".join(f"{n} {r}" for r, n in summary.failed_by_reason.items())
-            say(
-                f"  skipped {len(summary.failures)} photos ({reasons}): "
-                f"`geolocate ingest --report -c {collection}` lists them"
-            )
-        n_ready, _ = _ingested(engine, collection)
-
     lap("ingest")
+
+    with ws.engine.connect() as conn:
+        n_ready = collections.image_counts(conn, ws.require())["n_ready"]
     n_max = options.n_max or max(6, n_ready // 10)
-    if _current_set_matches(engine, collection, n_max, n_ready):
-        say(f"[3/6] cells: the current dynamic set (n_max {n_max}) covers every image")
+    note(progress, f"[3/6] cells: {n_ready} images, n_max {n_max}")
+    cells = build_dynamic(ws, DynamicOptions(n_max=n_max, connections=workers), progress)
+    if cells.reused:
         reused.append("cells")
     else:
-        say(f"[3/6] cells: splitting {n_ready} images with n_max {n_max}")
-        report = build_dynamic(engine, collection, n_max=n_max, workers=workers)
-        say(
-            f"  {report.n_cells} cells, radius {report.min_radius_m:.0f}"
-            f" to {report.max_radius_m:.0f} m"
+        note(
+            progress,
+            f"  {cells.n_cells} cells, radius {cells.min_radius_m:.0f}"
+            f" to {cells.max_radius_m:.0f} m",
         )
-
     lap("cells")
-    with engine.connect() as conn:
-        col = catalogue.require_collection(conn, collection)
-    todo = index_build.plan(engine, data_dir, col.id, "stale", IndexParams())
-    if not todo:
-        say("[4/6] indexes: every cell's index is up to date")
-        reused.append("indexes")
-    else:
-        say(f"[4/6] indexes: building {len(todo)} cell indexes")
-        with progress_bar(options.progress) as progress:
-            task = progress.add_task("building indexes", total=len(todo))
-            for _ in index_build.build_many(engine, data_dir, col.id, todo, IndexParams(), workers):
-                progress.advance(task)
 
+    note(progress, "[4/6] indexes: one per cell")
+    if not build_indexes(ws, IndexOptions(workers=workers), progress):
+        reused.append("indexes")
     lap("indexes")
-    out = options.out or data_dir / "demo" / f"results-{collection}"
+
+    out = options.out or ws.data_dir / "demo" / f"results-{collection}"
     variants = {"no prior": None, f"prior {options.prior_m:g} m": options.prior_m}
     run_ids: dict[str, int] = {}
     outcomes: dict[str, list[Outcome]] = {}
     summaries: dict[str, Any] = {}
-    n_queries = _rows(manifest, "query")
     for i, (label, radius) in enumerate(variants.items()):
-        say(f"[5/6] evaluate ({label}): {n_queries} queries")
-        stored = (
-            None
-            if options.fresh
-            else _stored_run(engine, collection, f"demo: {label}", radius, options.seed)
+        note(progress, f"[5/6] evaluate ({label})")
+        job = run_evaluation(
+            ws,
+            manifest,
+            EvalOptions(prior_radius_m=radius, seed=options.seed, workers=workers),
+            progress,
+            label=f"demo: {label}",
+            out_dir=out / f"run-{'prior' if i else 'no-prior'}",
+            overwrite=options.fresh,
         )
-        if stored is not None:
-            say(f"  reusing run {stored.id} (same queries, cells, code)")
-            reused.append(f"run {stored.id}")
-        else:
-            with progress_bar(options.progress) as progress:
-                advance, on_start = counted_task(progress, "localizing queries")
-                job = run_evaluation(
-                    engine,
-                    data_dir,
-                    collection,
-                    manifest,
-                    EvalOptions(prior_radius_m=radius, seed=options.seed, workers=workers),
-                    label=f"demo: {label}",
-                    out_dir=out / f"run-{'prior' if i else 'no-prior'}",
-                    advance=advance,
-                    on_start=on_start,
-                )
-            with engine.connect() as conn:
-                stored = runs.load(conn, job.run_id)
-        run_ids[label] = stored.id
-        outcomes[label] = stored.outcomes
-        summaries[label] = stored.summary.as_dict()
+        if job.reused:
+            reused.append(f"run {job.run_id}")
+        run_ids[label] = job.run_id
+        outcomes[label] = job.evaluation.outcomes
+        summaries[label] = job.evaluation.summary.as_dict()
         lap(f"evaluate ({label})")
 
-    say(f"[6/6] plots into {out}")
-    files = cell_plots.write_plots(engine, out, collection)
+    note(progress, f"[6/6] plots into {out}")
+    files = cell_plots.write_plots(ws.engine, out, collection)
     files += eval_plots.write_plots(outcomes, 80.0, 50, out)
-    files += _example_matches(engine, collection, outcomes["no prior"], out)
-    files.append(write_report(engine, run_ids["no prior"], out / "report"))
+    files += _example_matches(ws, outcomes["no prior"], out)
+    files.append(write_report(ws.engine, run_ids["no prior"], out / "report").path)
     lap("plots")
     return DemoResult(collection, world, out, run_ids, summaries, files, reused, seconds)
 
@@ -202,13 +162,17 @@ def _stopwatch(seconds: dict[str, float]) -> Callable[[str], None]:
     return lap
 
 
-def _world(data_dir: Path, options: DemoOptions, say: Say, reused: list[str]) -> tuple[Path, str]:
+def _world(
+    data_dir: Path, options: DemoOptions, progress: Progress, reused: list[str]
+) -> tuple[Path, str]:
     if options.data is not None:
         manifest = options.data / "manifest.csv"
         if not manifest.is_file():
-            raise ConfigError(
-                f"--data {options.data}: needs a manifest.csv with path,lat,lon,role "
-                "(role db or query), like ../shared/data/lund"
+            raise InvalidOption(
+                "data",
+                str(options.data),
+                "needs a manifest.csv with path,lat,lon,role (role db or query), like "
+                "../shared/data/lund",
             )
         with open(manifest, newline="") as handle:
             header = next(csv.reader(handle), [])
@@ -216,103 +180,30 @@ def _world(data_dir: Path, options: DemoOptions, say: Say, reused: list[str]) ->
             raise ConfigError(
                 f"{manifest}: no role column: mark each row db or query to split the photos"
             )
-        say(f"[1/6] world: real photos in {options.data}")
+        note(progress, f"[1/6] world: real photos in {options.data}")
         return options.data.resolve(), f"demo-{options.data.resolve().name}"
     name = f"city-{options.images}-{options.queries}-s{options.seed}"
     world = data_dir / "demo" / name
     if (world / "world.json").is_file() and (world / "manifest.csv").is_file():
-        say(f"[1/6] world: reusing the synthetic city in {world}")
+        note(progress, f"[1/6] world: reusing the synthetic city in {world}")
         reused.append("world")
     else:
         from geolocate.synth.city import CityParams, make_city  # cv2, scipy: only when used
 
-        say(f"[1/6] world: rendering a synthetic city of {options.images} images in {world}")
+        note(progress, f"[1/6] world: rendering a synthetic city of {options.images} images")
         params = CityParams(
             options.images, options.queries, options.seed, (55.7047, 13.1910), None,
             options.workers or None,
         )  # fmt: skip
-        with progress_bar(options.progress) as progress:
-            task = progress.add_task("rendering", total=options.images + options.queries)
-            make_city(
-                world, params, overwrite=True, on_progress=lambda n: progress.advance(task, n)
-            )
+        make_city(world, params, overwrite=True, progress=progress)
     return world, f"demo-{name}"
 
 
-def _rows(manifest: Path, role: str) -> int:
-    with open(manifest, newline="") as handle:
-        return sum(1 for r in csv.DictReader(handle) if (r.get("role") or "").strip() == role)
-
-
-def _ingested(engine: Engine, collection: str) -> tuple[int, int]:
-    """(images ready, photos that failed) of the collection; failures are not retried."""
-    with engine.connect() as conn:
-        col = catalogue.find_collection(conn, collection)
-        if col is None:
-            return 0, 0
-        ready, failed = conn.execute(
-            text(
-                "SELECT (SELECT count(*) FROM images WHERE collection_id = :c "
-                "AND status = 'ready'), "
-                "(SELECT count(*) FROM ingest_failures WHERE collection_id = :c)"
-            ),
-            {"c": col.id},
-        ).one()
-        return int(ready), int(failed)
-
-
-def _current_set_matches(engine: Engine, collection: str, n_max: int, n_images: int) -> bool:
-    with engine.connect() as conn:
-        row = conn.execute(
-            text(
-                "SELECT s.scheme, s.params, s.n_images FROM collections c "
-                "JOIN cell_sets s ON s.id = current_cell_set(c.id) WHERE c.name = :n"
-            ),
-            {"n": collection},
-        ).first()
-    return (
-        row is not None
-        and row.scheme == "dynamic"
-        and row.params.get("n_max") == n_max
-        and row.n_images == n_images
-    )
-
-
-def _stored_run(
-    engine: Engine, collection: str, label: str, radius: float | None, seed: int
-) -> runs.StoredRun | None:
-    """The newest stored demo run with these parameters on the current cells and code.
-
-    Never from edited code (a ``.dirty`` version): its numbers may be out of date.
-    """
-    version = runs.code_version()
-    if version.endswith(".dirty"):
-        return None
-    prior = EvalOptions(prior_radius_m=radius).prior_label
-    with engine.connect() as conn:
-        current = conn.execute(
-            text("SELECT current_cell_set(id) FROM collections WHERE name = :n"),
-            {"n": collection},
-        ).scalar_one()
-        for stored in reversed(runs.list_runs(conn, collection)):
-            p = stored.params
-            if (
-                stored.label == label
-                and p.get("prior") == prior
-                and p.get("seed") == seed
-                and p.get("cell_set_id") == current
-                and stored.code_version == version
-            ):
-                return runs.load(conn, stored.id)
-    return None
-
-
 def _example_matches(
-    engine: Engine, collection: str, outcomes: list[Outcome], out: Path, count: int = 2
+    ws: Workspace, outcomes: list[Outcome], out: Path, count: int = 2
 ) -> list[Path]:
     """The query beside its top result for the ``count`` best-scoring right answers."""
-    with engine.connect() as conn:
-        max_side = max_side_of(conn, collection)
+    max_side = ws.require().max_side
     right = [o for o in outcomes if o.results and o.top_match and o.results[0].distance_m <= 80]
     right.sort(key=lambda o: -o.results[0].score)
     return [

@@ -58,16 +58,42 @@ class RejectedItem(GeolocateError):
         return (type(self), (self.reason, str(self)))
 
 
+class InvalidOption(ConfigError):
+    """A setting has a value the library cannot use.
+
+    ``field`` is the setting's name in the library (``n_max``, ``within_m``): the library
+    never knows the CLI, so the CLI maps the field to its flag (``--n-max``) when it prints.
+    """
+
+    def __init__(self, field: str, value: object, problem: str) -> None:
+        self.field, self.value, self.problem = field, value, problem
+        super().__init__(self.render(field))
+
+    def render(self, name: str) -> str:
+        """The message with the setting called ``name`` (a field, or the CLI's flag);
+        ``problem`` is a predicate ("must be at least 1")."""
+        got = "" if self.value is None else f" (got {self.value!r})"
+        return f"{name} {self.problem}{got}"
+
+    def __reduce__(self) -> tuple[type["InvalidOption"], tuple[str, object, str]]:
+        return (type(self), (self.field, self.value, self.problem))
+
+
 class CollectionNotFound(GeolocateError):
-    """No collection has the name given."""
+    """No collection has the name given: the same message from every command."""
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        self.name, self.known = name, known
+        shown = ", ".join(known[:10]) + (", ..." if len(known) > 10 else "")
+        hint = f"known: {shown}" if known else "there are no collections yet: ingest photos first"
+        super().__init__(f"collection {name!r} does not exist ({hint})")
+
+    def __reduce__(self) -> tuple[type["CollectionNotFound"], tuple[str, list[str]]]:
+        return (type(self), (self.name, self.known))
 
 
 class EmptyCollection(GeolocateError):
     """The collection has no images (with positions) to work on."""
-
-
-class CellSetMissing(GeolocateError):
-    """An operation needs cells, but the collection has no cell set yet."""
 
 
 class CellBuildBusy(GeolocateError):
@@ -77,4 +103,19 @@ class CellBuildBusy(GeolocateError):
 
 
 class NotReady(GeolocateError):
-    """An earlier step of the flow (ingest, cells, index) has not run yet; says which."""
+    """An earlier step of the flow (ingest, cells, index) has not run yet; says which.
+
+    ``step`` names the command that makes it ready (``cells build``); the CLI turns it into
+    the command line to run.
+    """
+
+    def __init__(self, message: str, step: str | None = None, collection: str | None = None):
+        self.step, self.collection, self.detail = step, collection, message
+        super().__init__(message + (f": run {step} first" if step else ""))
+
+    def __reduce__(self) -> tuple[type["NotReady"], tuple[str, str | None, str | None]]:
+        return (type(self), (self.detail, self.step, self.collection))
+
+
+class CellSetMissing(NotReady):
+    """An operation needs cells, but the collection has no cell set yet."""

@@ -1,4 +1,4 @@
-"""Shared machinery of batch jobs: a bounded process pool and the progress bar."""
+"""Shared machinery of batch jobs: a bounded process pool."""
 
 import multiprocessing
 from collections.abc import Callable, Iterable, Iterator
@@ -6,22 +6,14 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_
 from typing import Any, TypeVar
 
 import cv2
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    ProgressColumn,
-    Task,
-    TaskID,
-    TaskProgressColumn,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-from rich.text import Text
 
 T = TypeVar("T")
 R = TypeVar("R")
+
+
+def workers_or_all(n: int) -> int:
+    """A worker count where 0 means every core of this machine (the CLI's ``-j 0``)."""
+    return n if n > 0 else multiprocessing.cpu_count() or 1
 
 
 def init_worker() -> None:
@@ -65,45 +57,3 @@ class Pool:
                     yield future.result()
         for future in as_completed(pending):
             yield future.result()
-
-
-class RateColumn(ProgressColumn):
-    def render(self, task: Task) -> Text:
-        speed = task.finished_speed or task.speed
-        return Text(f"{speed:6.1f}/s" if speed else "     -/s")
-
-
-def progress_bar(enabled: bool) -> Progress:
-    return Progress(
-        TextColumn("{task.description:22}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TaskProgressColumn(),
-        RateColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        disable=not enabled,
-        transient=False,
-    )
-
-
-def counted_task(
-    progress: Progress, description: str
-) -> tuple[Callable[[object], None], Callable[[int], None]]:
-    """``(advance, start)`` callbacks for a job that learns its size late (an evaluation).
-
-    ``start(n)`` shows the bar (after the job's checks passed, so an error comes alone)
-    and, called again, resets it for the next run; ``advance(item)`` counts one done.
-    """
-    tasks: list[TaskID] = []
-
-    def start(n: int) -> None:
-        if tasks:
-            progress.reset(tasks[0], total=n)
-        else:
-            tasks.append(progress.add_task(description, total=n))
-
-    def advance(_: object) -> None:
-        progress.advance(tasks[0])
-
-    return advance, start

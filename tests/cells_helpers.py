@@ -1,13 +1,40 @@
 """Helpers for the cell tests: collections of planar positions inserted with plain SQL."""
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from sqlalchemy import Engine, text
 
+from geolocate.cells import BuildReport, DynamicOptions, FixedOptions, build_dynamic, build_fixed
+from geolocate.cells import update as update_set
+from geolocate.progress import Progress, silent
+from geolocate.workspace import Workspace
+
 SRID = 32633  # UTM 33N: planar metres
 CX, CY = 500_000.0, 6_200_000.0
+
+
+def ws(engine: Engine, name: str = "c") -> Workspace:
+    """A workspace on the test catalogue; cell builds never touch the data folder."""
+    return Workspace(engine, Path("/nonexistent"), name)
+
+
+def dynamic(
+    engine: Engine, name: str = "c", progress: Progress = silent, **options: Any
+) -> BuildReport:
+    """A new dynamic cell set version (always: the tests count versions)."""
+    return build_dynamic(ws(engine, name), DynamicOptions(**options), progress, overwrite=True)
+
+
+def fixed(engine: Engine, name: str = "c", **options: Any) -> BuildReport:
+    """A new fixed-grid cell set version."""
+    return build_fixed(ws(engine, name), FixedOptions(**options), overwrite=True)
+
+
+def update(engine: Engine, name: str = "c") -> BuildReport:
+    return update_set(ws(engine, name))
 
 
 def add_collection(engine: Engine, name: str = "c") -> int:

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from geolocate.cli import app
 from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.workspace import Workspace
 
 runner = CliRunner()
 
@@ -36,10 +37,9 @@ def metres(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
 def prepared(engine: Engine, db_url: URL, data: Path, set_name: str, n_max: int) -> None:
     """Ingest the set's db photos, split them into cells and index every cell."""
     summary = ingest(
-        engine,
-        data,
+        Workspace(engine, data, set_name),
         [shared_data() / set_name / "manifest.csv"],
-        IngestOptions(collection=set_name, role="db", workers=2, progress=False),
+        IngestOptions(role="db", workers=2),
     )
     assert summary.failures == []
     built = cli(

@@ -9,12 +9,14 @@ from cells_helpers import (
     add_positions,
     clustered,
     current_cells,
+    dynamic,
+    fixed,
     stored_positions,
     uniform_disc,
 )
 from sqlalchemy import Engine, text
 
-from geolocate.cells import build_dynamic, build_fixed, cell_stats, union_area
+from geolocate.cells import cell_stats, union_area
 from geolocate.cells.geometry import (
     MEMBER_TOLERANCE_M,
     child_centres,
@@ -53,7 +55,7 @@ def test_root_is_the_smallest_enclosing_circle(engine: Engine) -> None:
     col = add_collection(engine)
     xs, ys = clustered(3000, seed=3)
     add_positions(engine, col, xs, ys)
-    build_dynamic(engine, "c", n_max=100_000)
+    dynamic(engine, "c", n_max=100_000)
     x, y, r = root_of(engine, col)
     with engine.connect() as conn:
         ex, ey, er = conn.execute(
@@ -71,7 +73,7 @@ def test_root_is_the_smallest_enclosing_circle(engine: Engine) -> None:
 def test_depth_two_gives_four_cells_and_rho_2pi_over_pi_plus_2(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *uniform_disc(2000, 5000.0))
-    report = build_dynamic(engine, "c", n_max=1000, min_radius=1)
+    report = dynamic(engine, "c", n_max=1000, min_radius=1)
     assert report.n_cells == 4 and report.max_depth == 1
     cells = current_cells(engine, col)
     assert {c["orientation"] for c in cells} == {45}  # children of a 0° root take 45°
@@ -82,7 +84,7 @@ def test_depth_two_gives_four_cells_and_rho_2pi_over_pi_plus_2(engine: Engine) -
 def test_depth_three_gives_twelve_cells_with_alternation(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *uniform_disc(4000, 5000.0, seed=1))
-    report = build_dynamic(engine, "c", n_max=1200, min_radius=1)
+    report = dynamic(engine, "c", n_max=1200, min_radius=1)
     assert report.n_cells == 12  # 16 grandchildren, 4 duplicates
     cells = current_cells(engine, col)
     assert {c["depth"] for c in cells} == {2}
@@ -96,7 +98,7 @@ def test_depth_three_gives_twelve_cells_with_alternation(engine: Engine) -> None
 def test_depth_three_without_alternation_gives_sixteen_cells(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *uniform_disc(4000, 5000.0, seed=1))
-    report = build_dynamic(engine, "c", n_max=1200, min_radius=1, alternate=False)
+    report = dynamic(engine, "c", n_max=1200, min_radius=1, alternate=False)
     assert report.n_cells == 16
     rho = cell_stats(engine, "c")["rho"]
     assert RHO_1**2 < rho < 4
@@ -105,7 +107,7 @@ def test_depth_three_without_alternation_gives_sixteen_cells(engine: Engine) -> 
 
 
 def union_ratio_with_alternation(engine: Engine) -> float:
-    build_dynamic(engine, "c", n_max=1200, min_radius=1, alternate=True)
+    dynamic(engine, "c", n_max=1200, min_radius=1, alternate=True)
     return float(cell_stats(engine, "c")["rho"])
 
 
@@ -121,7 +123,7 @@ def test_coverage_and_the_n_max_bound(engine: Engine, count: str) -> None:
     nf = np.concatenate([nf, np.full(150, 30)])
     ids = add_positions(engine, col, xs, ys, n_features=nf)
     n_max = 120 if count == "images" else 120 * 20
-    report = build_dynamic(engine, "c", n_max=n_max, count=count, min_radius=30)
+    report = dynamic(engine, "c", n_max=n_max, count=count, min_radius=30)
     cells = current_cells(engine, col)
     covered = set().union(*(set(c["members"]) for c in cells))
     assert covered == set(ids)  # every image lies in at least one cell
@@ -144,7 +146,7 @@ def as_keyed(
 def test_sql_splitter_equals_the_in_memory_reference(engine: Engine, alternate: bool) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *clustered(3000 if alternate else 1500, seed=11))
-    build_dynamic(engine, "c", n_max=150, min_radius=5, alternate=alternate)
+    dynamic(engine, "c", n_max=150, min_radius=5, alternate=alternate)
     sql = as_keyed(
         [(c["x"], c["y"], c["radius"], c["members"]) for c in current_cells(engine, col)]
     )
@@ -166,7 +168,7 @@ def test_sql_splitter_equals_the_in_memory_reference(engine: Engine, alternate: 
 def test_membership_is_the_circle_plus_a_millimetre(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *uniform_disc(3000, 2000.0, seed=2))
-    build_dynamic(engine, "c", n_max=400, min_radius=1)
+    dynamic(engine, "c", n_max=400, min_radius=1)
     ids, x, y = stored_positions(engine, col)
     for c in current_cells(engine, col):
         d2 = (x - c["x"]) ** 2 + (y - c["y"]) ** 2
@@ -212,7 +214,7 @@ def test_union_area_matches_postgis_union(engine: Engine) -> None:
 def test_fixed_scheme_is_a_covering_grid(engine: Engine) -> None:
     col = add_collection(engine)
     ids = add_positions(engine, col, *clustered(2000, seed=8))
-    report = build_fixed(engine, "c", radius=1500.0)
+    report = fixed(engine, "c", radius=1500.0)
     cells = current_cells(engine, col)
     assert report.n_cells == len(cells) > 10
     spacing = 1500.0 * math.sqrt(2)

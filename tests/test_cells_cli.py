@@ -21,8 +21,8 @@ def cells(url: URL, *args: str) -> "object":
     )
 
 
-def one_line_error(result: object, *fragments: str) -> None:
-    assert result.exit_code != 0, result.output  # type: ignore[attr-defined]
+def one_line_error(result: object, code: int, *fragments: str) -> None:
+    assert result.exit_code == code, result.output  # type: ignore[attr-defined]
     lines = result.output.strip().splitlines()  # type: ignore[attr-defined]
     assert len(lines) == 1, result.output  # type: ignore[attr-defined]
     assert lines[0].startswith("error:") and "Traceback" not in lines[0]
@@ -31,35 +31,48 @@ def one_line_error(result: object, *fragments: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("args", "fragments"),
+    ("args", "code", "fragments"),
     [
-        (["build", "-c", "nowhere"], ["collection 'nowhere' does not exist", "known: empty, full"]),
-        (["build", "-c", "empty"], ["collection 'empty' has no images"]),
-        (["build", "-c", "full", "--n-max", "0"], ["--n-max must be at least 1"]),
-        (["build", "-c", "full", "--n-max", "-5"], ["--n-max must be at least 1"]),
-        (["build", "-c", "full", "--scheme", "fixed", "--radius", "0"], ["--radius must be"]),
-        (["build", "-c", "full", "--scheme", "fixed", "--radius", "-3"], ["--radius must be"]),
-        (["build", "-c", "full", "--scheme", "fixed"], ["needs --radius"]),
+        (
+            ["build", "-c", "nowhere"],
+            1,
+            ["collection 'nowhere' does not exist", "known: empty, full"],
+        ),
+        (["build", "-c", "empty"], 1, ["collection 'empty' has no images"]),
+        (["build", "-c", "full", "--n-max", "0"], 2, ["--n-max must be at least 1"]),
+        (["build", "-c", "full", "--n-max", "-5"], 2, ["--n-max must be at least 1"]),
+        (["build", "-c", "full", "--scheme", "fixed", "--radius", "0"], 2, ["--radius must be"]),
+        (["build", "-c", "full", "--scheme", "fixed", "--radius", "-3"], 2, ["--radius must be"]),
+        (
+            ["build", "-c", "full", "--scheme", "fixed"],
+            2,
+            ["--radius is needed by the fixed scheme"],
+        ),
         (
             ["build", "-c", "full", "--scheme", "fixed", "--radius", "10", "--spacing", "50"],
-            ["would leave gaps"],
+            2,
+            ["--spacing is wider", "would leave gaps"],
         ),
-        (["build", "-c", "full", "--scheme", "grid"], ["--scheme must be dynamic or fixed"]),
-        (["build", "-c", "full", "--min-radius", "0"], ["--min-radius must be"]),
-        (["build", "-c", "full", "--count", "features"], ["has features yet"]),
-        (["update", "-c", "full"], ["has no cells yet"]),
-        (["update", "-c", "nowhere"], ["does not exist"]),
-        (["stats"], ["no collection has cells yet"]),
-        (["export", "--format", "shp"], ["--format must be one of geojson, json"]),
+        (["build", "-c", "full", "--scheme", "grid"], 2, ["--scheme must be dynamic or fixed"]),
+        (["build", "-c", "full", "--min-radius", "0"], 2, ["--min-radius must be"]),
+        (["build", "-c", "full", "--count", "features"], 1, ["has features yet"]),
+        (
+            ["update", "-c", "full"],
+            1,
+            ["has no cells yet: run `geolocate cells build -c full` first"],
+        ),
+        (["update", "-c", "nowhere"], 1, ["does not exist"]),
+        (["stats"], 1, ["no collection has cells yet: run `geolocate cells build` first"]),
+        (["export", "--format", "shp"], 2, ["--format must be one of geojson, json"]),
     ],
 )
 def test_bad_input_is_one_line(
-    engine: Engine, db_url: URL, args: list[str], fragments: list[str]
+    engine: Engine, db_url: URL, args: list[str], code: int, fragments: list[str]
 ) -> None:
     col = add_collection(engine, "full")
     add_collection(engine, "empty")
     add_positions(engine, col, *clustered(300, seed=1))
-    one_line_error(cells(db_url, *args), *fragments)
+    one_line_error(cells(db_url, *args), code, *fragments)
 
 
 def test_build_stats_plot_and_export(engine: Engine, db_url: URL, tmp_path: Path) -> None:

@@ -6,13 +6,23 @@ import threading
 import numpy as np
 import psycopg
 import pytest
-from cells_helpers import CX, CY, SRID, add_collection, add_positions, clustered, current_cells
+from cells_helpers import (
+    CX,
+    CY,
+    SRID,
+    add_collection,
+    add_positions,
+    clustered,
+    current_cells,
+    dynamic,
+    fixed,
+    update,
+)
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
-from geolocate.cells import build_dynamic, build_fixed, update
+from geolocate.catalogue.locks import Lock
 from geolocate.cells.geometry import MEMBER_TOLERANCE_M
-from geolocate.cells.sets import LOCK_CLASS
 from geolocate.errors import CellBuildBusy, CellSetMissing
 
 
@@ -23,7 +33,7 @@ def libpq(url: URL) -> str:
 def test_each_build_is_a_new_version_and_readers_keep_theirs(engine: Engine, db_url: URL) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *clustered(2000, seed=1))
-    first = build_dynamic(engine, "c", n_max=200)
+    first = dynamic(engine, "c", n_max=200)
     assert first.version == 1
     old = {c["id"]: c["members"] for c in current_cells(engine, col)}
     # An index build reading the current set in one snapshot ...
@@ -32,7 +42,7 @@ def test_each_build_is_a_new_version_and_readers_keep_theirs(engine: Engine, db_
         seen = reader.execute(
             "SELECT cell_id FROM cell_stats WHERE collection_id = %s ORDER BY 1", (col,)
         ).fetchall()
-        second = build_dynamic(engine, "c", n_max=100)
+        second = dynamic(engine, "c", n_max=100)
         # ... still sees its version, whole, after another build committed
         again = reader.execute(
             "SELECT cell_id FROM cell_stats WHERE collection_id = %s ORDER BY 1", (col,)
@@ -66,13 +76,13 @@ def test_a_second_concurrent_build_is_refused(engine: Engine, db_url: URL) -> No
     inside, release = threading.Event(), threading.Event()
     errors: list[BaseException] = []
 
-    def slow_progress(line: str) -> None:
+    def slow_progress(_: object) -> None:
         inside.set()
         release.wait(30)
 
     def first() -> None:
         try:
-            build_dynamic(engine, "c", n_max=100, progress=slow_progress)
+            dynamic(engine, "c", n_max=100, progress=slow_progress)
         except BaseException as exc:  # pragma: no cover - reported below
             errors.append(exc)
 
@@ -81,7 +91,7 @@ def test_a_second_concurrent_build_is_refused(engine: Engine, db_url: URL) -> No
     try:
         assert inside.wait(30)
         with pytest.raises(CellBuildBusy, match="another cells build or update of collection 'c'"):
-            build_dynamic(engine, "c", n_max=100)
+            dynamic(engine, "c", n_max=100)
         with pytest.raises(CellBuildBusy):
             update(engine, "c")
     finally:
@@ -89,19 +99,19 @@ def test_a_second_concurrent_build_is_refused(engine: Engine, db_url: URL) -> No
         worker.join(60)
     assert not errors
     # once the first is done, building works again
-    assert build_dynamic(engine, "c", n_max=100).version == 2
+    assert dynamic(engine, "c", n_max=100).version == 2
     # a lock held elsewhere (e.g. by a killed build's session) also refuses, naming its pid
     with psycopg.connect(libpq(db_url), autocommit=True) as other:
-        other.execute("SELECT pg_advisory_lock(%s, %s)", (LOCK_CLASS, col))
+        other.execute("SELECT pg_advisory_lock(%s, %s)", (int(Lock.CELLS), col))
         pid = other.execute("SELECT pg_backend_pid()").fetchone()
         with pytest.raises(CellBuildBusy, match=f"pid {pid[0] if pid else ''}"):
-            build_fixed(engine, "c", radius=1000)
+            fixed(engine, "c", radius=1000)
 
 
 def test_update_folds_in_new_images_and_splits_only_what_overflows(engine: Engine) -> None:
     col = add_collection(engine)
     ids = add_positions(engine, col, *clustered(3000, seed=4))
-    build_dynamic(engine, "c", n_max=200, min_radius=10)
+    dynamic(engine, "c", n_max=200, min_radius=10)
     before = {c["id"]: c for c in current_cells(engine, col)}
     assert update(engine, "c").changed == {"added": [], "removed": []}  # nothing new
     # new images: a burst in one spot (overflows its cells) and a few far outside every cell
@@ -151,7 +161,7 @@ def test_update_folds_in_new_images_and_splits_only_what_overflows(engine: Engin
 def test_update_of_a_fixed_set_extends_the_grid(engine: Engine) -> None:
     col = add_collection(engine)
     ids = add_positions(engine, col, *clustered(800, seed=6))
-    build_fixed(engine, "c", radius=2000)
+    fixed(engine, "c", radius=2000)
     far = add_positions(engine, col, [CX + 50_000], [CY + 50_000], prefix="f")
     report = update(engine, "c")
     cells = current_cells(engine, col)
@@ -163,14 +173,16 @@ def test_update_of_a_fixed_set_extends_the_grid(engine: Engine) -> None:
 def test_update_needs_a_cell_set(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, [CX], [CY])
-    with pytest.raises(CellSetMissing, match="cells build --collection c"):
+    with pytest.raises(CellSetMissing, match="collection 'c' has no cells yet") as raised:
         update(engine, "c")
+    # the library names the step; the CLI turns it into `geolocate cells build -c c`
+    assert (raised.value.step, raised.value.collection) == ("cells build", "c")
 
 
 def test_cells_for_prior_is_exact_for_circles(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *clustered(3000, seed=7))
-    build_dynamic(engine, "c", n_max=150)
+    dynamic(engine, "c", n_max=150)
     cells = current_cells(engine, col)
     with engine.connect() as conn:
         # a prior disc of 500 m around a point, given in WGS84 as a polygon
@@ -230,7 +242,7 @@ def test_cells_for_prior_is_exact_for_circles(engine: Engine) -> None:
 def test_cell_members_view_unnests_the_lists(engine: Engine) -> None:
     col = add_collection(engine)
     add_positions(engine, col, *clustered(500, seed=3))
-    build_dynamic(engine, "c", n_max=100)
+    dynamic(engine, "c", n_max=100)
     with engine.connect() as conn:
         n_rows = conn.execute(
             text("SELECT count(*) FROM cell_members m JOIN cell_stats s ON s.cell_id = m.cell_id")

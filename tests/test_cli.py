@@ -174,3 +174,36 @@ def test_unwritable_data_dir_is_named(tmp_path: Path) -> None:
     blocker.write_text("")
     result = geolocate("--data-dir", str(blocker / "sub"), "db", "status")
     assert_one_line_error(result, str(blocker / "sub"), "not writable")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["ingest", "--report"],
+        ["features", "extract"],
+        ["cells", "build"],
+        ["cells", "update"],
+        ["cells", "stats"],
+        ["cells", "export"],
+        ["index", "build"],
+        ["query", "PHOTO"],
+        ["evaluate", "--queries", "LUND"],
+    ],
+)
+def test_a_missing_collection_is_one_error_from_every_command(
+    engine: Engine, db_url: URL, data_dir: Path, args: list[str]
+) -> None:
+    from photos import photo, shared_data
+
+    with engine.begin() as conn:
+        for name in ("lund", "city"):
+            conn.execute(
+                text("INSERT INTO collections (name, srid) VALUES (:n, 32633)"), {"n": name}
+            )
+    known = {"PHOTO": str(photo("lund", "02.jpg")), "LUND": str(shared_data() / "lund")}
+    argv = [known.get(a, a) for a in args]
+    result = runner.invoke(
+        app, ["--database-url", url_arg(db_url), "--data-dir", str(data_dir), *argv, "-c", "nope"]
+    )
+    assert result.exit_code == 1, result.output
+    assert result.output == "error: collection 'nope' does not exist (known: city, lund)\n"

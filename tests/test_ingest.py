@@ -15,12 +15,17 @@ from sqlalchemy.engine import URL
 
 from geolocate.features.store import open_shard
 from geolocate.ingest.pipeline import EXIT_SOME_FAILED, IngestOptions, extract_pending, ingest
+from geolocate.workspace import Workspace
 
-FAST = {"max_side": 512, "max_features": 300, "progress": False}
+FAST = {"max_side": 512, "max_features": 300}
+
+
+def at(engine: Engine, data: Path, collection: str = "c") -> Workspace:
+    return Workspace(engine, data, collection)
 
 
 def options(**kw: object) -> IngestOptions:
-    return IngestOptions(**{"collection": "c", "workers": 2, **FAST, **kw})  # type: ignore[arg-type]
+    return IngestOptions(**{"workers": 2, **FAST, **kw})  # type: ignore[arg-type]
 
 
 def rows(engine: Engine, collection: str = "c") -> dict[str, dict[str, object]]:
@@ -45,7 +50,9 @@ def features_of(data_dir: Path, row: dict[str, object]) -> np.ndarray:
 
 
 def test_lund_folder_positions_match_the_manifest(engine: Engine, tmp_path: Path) -> None:
-    summary = ingest(engine, tmp_path, [shared_data() / "lund" / "images"], options())
+    summary = ingest(
+        Workspace(engine, tmp_path, "c"), [shared_data() / "lund" / "images"], options()
+    )
     truth = manifest("lund")
     assert summary.ingested == len(truth) == 29 and summary.failures == []
     stored = rows(engine)
@@ -67,7 +74,7 @@ def test_lund_folder_positions_match_the_manifest(engine: Engine, tmp_path: Path
 def test_brighton_large_drone_photos(engine: Engine, tmp_path: Path) -> None:
     names = ["DJI_0018.JPG", "DJI_0019.JPG", "DJI_0020.JPG"]
     src = copy_photos("brighton", tmp_path / "in", names)
-    summary = ingest(engine, tmp_path, src, options(max_side=1024))
+    summary = ingest(at(engine, tmp_path), src, options(max_side=1024))
     assert summary.ingested == 3
     truth = manifest("brighton")
     for name, row in rows(engine).items():
@@ -79,9 +86,9 @@ def test_brighton_large_drone_photos(engine: Engine, tmp_path: Path) -> None:
 
 def test_reingest_is_a_no_op(engine: Engine, tmp_path: Path) -> None:
     src = copy_photos("lund", tmp_path / "in", ["01.jpg", "03.jpg", "05.jpg"])
-    assert ingest(engine, tmp_path, [tmp_path / "in"], options()).ingested == 3
+    assert ingest(at(engine, tmp_path), [tmp_path / "in"], options()).ingested == 3
     before = rows(engine)
-    again = ingest(engine, tmp_path, [tmp_path / "in"], options())
+    again = ingest(at(engine, tmp_path), [tmp_path / "in"], options())
     assert (again.ingested, again.present, again.failures) == (0, 3, [])
     assert rows(engine) == before
     with engine.connect() as conn:
@@ -102,7 +109,7 @@ def test_bad_files_are_skipped_reported_and_stored(engine: Engine, tmp_path: Pat
     (folder / "dangling.jpg").symlink_to(folder / "gone.jpg")
     (folder / "copy-of-01.jpg").write_bytes(good[0].read_bytes())
 
-    summary = ingest(engine, tmp_path, [folder], options())
+    summary = ingest(at(engine, tmp_path), [folder], options())
     reasons = {Path(p).name: e.reason for p, e in summary.failures}
     assert reasons == {
         "truncated.jpg": "truncated",
@@ -127,7 +134,7 @@ def test_bad_files_are_skipped_reported_and_stored(engine: Engine, tmp_path: Pat
 
     # Fixing a file and re-running ingests it and clears its failure; the rest stays.
     (folder / "empty.jpg").write_bytes(photo("lund", "09.jpg").read_bytes())
-    again = ingest(engine, tmp_path, [folder], options())
+    again = ingest(at(engine, tmp_path), [folder], options())
     assert again.ingested == 1 and "empty.jpg" in rows(engine)
     with engine.connect() as conn:
         left = set(conn.execute(text("SELECT path FROM ingest_failures")).scalars())
@@ -147,7 +154,7 @@ def test_manifest_rows_are_checked_line_by_line(engine: Engine, tmp_path: Path) 
         "../elsewhere.jpg,55.7,13.2\n"  # line 5: outside the manifest folder
         "images/missing.jpg,55.7,13.2\n"  # line 6: no such file
     )
-    summary = ingest(engine, tmp_path, [folder / "manifest.csv"], options())
+    summary = ingest(at(engine, tmp_path), [folder / "manifest.csv"], options())
     messages = sorted(str(e) for _, e in summary.failures)
     assert any("manifest.csv:3: lat 'north' is not a number" in m for m in messages)
     assert any("manifest.csv:4: row has fewer columns" in m for m in messages)
@@ -157,7 +164,9 @@ def test_manifest_rows_are_checked_line_by_line(engine: Engine, tmp_path: Path) 
     assert set(stored) == {"01.jpg"}
     assert (stored["01.jpg"]["lat"], stored["01.jpg"]["lon"]) == (55.70, 13.20)
 
-    allowed = ingest(engine, tmp_path, [folder / "manifest.csv"], options(allow_outside=True))
+    allowed = ingest(
+        Workspace(engine, tmp_path, "c"), [folder / "manifest.csv"], options(allow_outside=True)
+    )
     assert allowed.ingested == 1 and "elsewhere.jpg" in rows(engine)
 
 
@@ -168,16 +177,20 @@ def test_positions_only_then_extract_later(engine: Engine, tmp_path: Path) -> No
         "path,lat,lon\n01.jpg,55.6981667,13.1953889\n03.jpg,55.6982639,13.1951389\n"
         "later.jpg,55.6983,13.1950\n"
     )
-    summary = ingest(engine, tmp_path, [folder / "manifest.csv"], options(positions_only=True))
+    summary = ingest(
+        Workspace(engine, tmp_path, "c"), [folder / "manifest.csv"], options(positions_only=True)
+    )
     assert summary.ingested == 3 and summary.failures == []
     stored = rows(engine)
     assert {r["status"] for r in stored.values()} == {"registered"}
     assert stored["later.jpg"]["content_hash"] is None and stored["01.jpg"]["content_hash"]
-    again = ingest(engine, tmp_path, [folder / "manifest.csv"], options(positions_only=True))
+    again = ingest(
+        Workspace(engine, tmp_path, "c"), [folder / "manifest.csv"], options(positions_only=True)
+    )
     assert (again.ingested, again.present) == (0, 3)
 
     (folder / "later.jpg").write_bytes(photo("lund", "05.jpg").read_bytes())
-    extracted = extract_pending(engine, tmp_path, options())
+    extracted = extract_pending(at(engine, tmp_path), options())
     assert extracted.ingested == 3
     stored = rows(engine)
     assert {r["status"] for r in stored.values()} == {"ready"}
@@ -291,7 +304,8 @@ def test_cli_exit_code_and_report_for_partial_failure(db_url: URL, tmp_path: Pat
     unknown = subprocess.run(
         _cli(db_url, data, "--report", "-c", "nope"), capture_output=True, text=True
     )
-    assert unknown.returncode != 0 and "no collection named 'nope'" in unknown.stderr
+    assert unknown.returncode == 1
+    assert unknown.stderr == "error: collection 'nope' does not exist (known: p)\n"
     nothing = subprocess.run(
         _cli(db_url, data, str(tmp_path / "missing")), capture_output=True, text=True
     )
@@ -303,18 +317,19 @@ def test_a_collection_keeps_one_set_of_sift_settings(engine: Engine, tmp_path: P
 
     copy_photos("lund", tmp_path / "a", ["01.jpg"])
     copy_photos("lund", tmp_path / "b", ["03.jpg"])
-    ingest(engine, tmp_path, [tmp_path / "a"], options())
+    ingest(at(engine, tmp_path), [tmp_path / "a"], options())
     with engine.connect() as conn:
         params = conn.execute(text("SELECT feature_params FROM collections")).scalar_one()
     assert params == {"max_side": 512, "max_features": 300}
-    with pytest.raises(ConfigError, match="made with --max-side 512, --max-features 300"):
-        ingest(engine, tmp_path, [tmp_path / "b"], options(max_side=1024))
+    with pytest.raises(ConfigError, match="made with max_side 512, max_features 300") as raised:
+        ingest(at(engine, tmp_path), [tmp_path / "b"], options(max_side=1024))
+    assert (raised.value.field, raised.value.value) == ("max_side", 1024)  # CLI: --max-side
     assert set(rows(engine)) == {"01.jpg"}
 
 
 def test_role_filter_takes_only_the_database_rows(engine: Engine, tmp_path: Path) -> None:
     lund = shared_data() / "lund"
-    summary = ingest(engine, tmp_path, [lund / "manifest.csv"], options(role="db"))
+    summary = ingest(at(engine, tmp_path), [lund / "manifest.csv"], options(role="db"))
     expected = {n for n, row in manifest("lund").items() if row["role"] == "db"}
     assert summary.ingested == len(expected) == 15
     assert set(rows(engine)) == expected

@@ -11,6 +11,7 @@ from sqlalchemy.engine import URL
 
 from geolocate.cli import app
 from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.workspace import Workspace
 
 
 def queries(set_name: str) -> list[tuple[Path, dict[str, str]]]:
@@ -141,10 +142,9 @@ def test_missing_steps_and_bad_input_are_one_line_errors(
 ) -> None:
     photo, _ = queries("lund")[0]
     ingest(
-        engine,
-        tmp_path,
+        Workspace(engine, tmp_path, "lund"),
         [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(collection="lund", role="db", workers=2, progress=False),
+        IngestOptions(role="db", workers=2),
     )
     no_cells = cli(db_url, tmp_path, "query", str(photo), "-c", "lund")
     assert no_cells.exit_code == 1 and "geolocate cells build" in no_cells.output
@@ -200,10 +200,9 @@ def test_synthetic_city_end_to_end(engine: Engine, db_url: URL, tmp_path: Path) 
     )
     assert rendered.exit_code == 0, rendered.output
     ingest(
-        engine,
-        tmp_path,
+        Workspace(engine, tmp_path, "city"),
         [city / "manifest.csv"],
-        IngestOptions(collection="city", role="db", workers=2, progress=False),
+        IngestOptions(role="db", workers=2),
     )
     assert cli(db_url, tmp_path, "cells", "build", "-c", "city", "--n-max", "60").exit_code == 0
     assert cli(db_url, tmp_path, "index", "build", "-c", "city").exit_code == 0

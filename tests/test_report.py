@@ -19,6 +19,7 @@ from geolocate.evaluate import runs
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.report import pick_examples
 from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.workspace import Workspace
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -117,10 +118,9 @@ def query_set(engine: Engine, dest: Path) -> Path:
 def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     data = tmp_path / "data"
     summary = ingest(
-        engine,
-        data,
+        Workspace(engine, data, "lund"),
         [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(collection="lund", role="db", workers=2, progress=False),
+        IngestOptions(role="db", workers=2),
     )
     assert summary.failures == []
     for args in (

@@ -6,19 +6,19 @@ import math
 from pathlib import Path
 
 import numpy as np
+from flow import cli, prepared
 from photos import shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
-from test_query import cli, prepared
 
-from geolocate.evaluate import schemes
+from geolocate.evaluate import fixed_match
 
 
-def _positions(n: int, seed: int) -> schemes.Positions:
+def _positions(n: int, seed: int) -> fixed_match.Positions:
     rng = np.random.default_rng(seed)
     centres = rng.uniform(0, 5000, size=(8, 2))
     pts = centres[rng.integers(0, 8, n)] + rng.normal(0, 300, size=(n, 2))
-    return schemes.Positions(
+    return fixed_match.Positions(
         np.arange(1, n + 1), pts[:, 0] + 400_000, pts[:, 1] + 6_000_000, rng.integers(50, 500, n)
     )
 
@@ -27,7 +27,7 @@ def test_fixed_totals_overlap_is_pi_over_2_at_default_spacing() -> None:
     """At spacing r·√2 a point lies in π/2 cells on average, whatever the radius."""
     pos = _positions(4000, 1)
     for radius in (150.0, 400.0, 900.0):
-        total, n_cells = schemes.fixed_totals(pos, radius, radius * math.sqrt(2))
+        total, n_cells = fixed_match.fixed_totals(pos, radius, radius * math.sqrt(2))
         assert abs(total / pos.n_features - math.pi / 2) < 0.15
         assert n_cells > 0
 
@@ -35,12 +35,12 @@ def test_fixed_totals_overlap_is_pi_over_2_at_default_spacing() -> None:
 def test_choose_fixed_matches_a_target_memory() -> None:
     pos = _positions(3000, 2)
     target = round(2.3 * pos.n_features)  # above the gap-free minimum (~pi/2)
-    choice = schemes.choose_fixed(pos, target, 40, (200.0, 1600.0))
+    choice = fixed_match.choose_fixed(pos, target, 40, (200.0, 1600.0))
     assert choice.matched
     assert choice.spacing_m <= choice.radius_m * math.sqrt(2) + 1e-9
-    total, n_cells = schemes.fixed_totals(pos, choice.radius_m, choice.spacing_m)
+    total, n_cells = fixed_match.fixed_totals(pos, choice.radius_m, choice.spacing_m)
     assert (total, n_cells) == (choice.predicted_features, choice.predicted_cells)
-    assert abs(total - target) <= schemes.MEMORY_TOLERANCE * target
+    assert abs(total - target) <= fixed_match.MEMORY_TOLERANCE * target
 
 
 def _query_csv(tmp_path: Path, n: int) -> Path:
@@ -111,13 +111,13 @@ def test_schemes_on_lund(engine: Engine, db_url: URL, tmp_path: Path) -> None:
         fixed = by["fixed"]["set"]
         assert fixed["min_radius_m"] == fixed["max_radius_m"]
         col_id = conn.execute(text("SELECT id FROM collections")).scalar_one()
-        pos = schemes.load_positions(conn, col_id)
+        pos = fixed_match.load_positions(conn, col_id)
     dyn_total = by["dynamic"]["set"]["total_features"]
     assert by["dynamic"]["set"]["indexed_features"] == dyn_total
     assert fixed["indexed_features"] == fixed["total_features"]
-    assert abs(fixed["total_features"] - dyn_total) <= schemes.MEMORY_TOLERANCE * dyn_total
+    assert abs(fixed["total_features"] - dyn_total) <= fixed_match.MEMORY_TOLERANCE * dyn_total
     params = fixed["set_params"]
-    predicted, n_cells = schemes.fixed_totals(pos, params["radius_m"], params["spacing_m"])
+    predicted, n_cells = fixed_match.fixed_totals(pos, params["radius_m"], params["spacing_m"])
     assert (predicted, n_cells) == (fixed["total_features"], fixed["n_cells"])
     assert by["single"]["set"]["total_features"] == pos.n_features < dyn_total
 
@@ -162,5 +162,5 @@ def test_bad_scheme_is_refused(db_url: URL, tmp_path: Path) -> None:
     result = cli(
         db_url, tmp_path, "evaluate", "--queries", str(tmp_path), "--schemes", "dynamic,grid"
     )
-    assert result.exit_code != 0
-    assert "--schemes" in result.output
+    assert result.exit_code == 2
+    assert "--schemes must be some of dynamic, fixed, single (got 'dynamic,grid')" in result.output

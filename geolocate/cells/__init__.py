@@ -8,15 +8,18 @@ Plain functions, so a notebook can drive them as the CLI does:
 - :func:`cell_stats`, :func:`write_plots`, :func:`export` — inspect a cell set.
 """
 
+from geolocate.cells.build import BuildReport
 from geolocate.cells.export import export
-from geolocate.cells.fixed import build_fixed
+from geolocate.cells.fixed import FixedOptions, build_fixed
 from geolocate.cells.plots import write_plots
-from geolocate.cells.splitter import BuildReport, build_dynamic
+from geolocate.cells.splitter import DynamicOptions, build_dynamic
 from geolocate.cells.stats import cell_stats, union_area
 from geolocate.cells.update import update
 
 __all__ = [
     "BuildReport",
+    "DynamicOptions",
+    "FixedOptions",
     "build_dynamic",
     "build_fixed",
     "cell_stats",

@@ -5,10 +5,10 @@ from typing import Any
 
 from sqlalchemy import Engine
 
-from geolocate.cells import sets
-from geolocate.cells.points import driver
+from geolocate.catalogue import cellsets
+from geolocate.catalogue.sql import driver
 from geolocate.cells.stats import resolve
-from geolocate.errors import ConfigError
+from geolocate.errors import InvalidOption
 
 FORMATS = ("geojson", "json")
 
@@ -16,10 +16,10 @@ FORMATS = ("geojson", "json")
 def export(engine: Engine, fmt: str, collection: str | None = None) -> str:
     """The current cell set of ``collection`` as GeoJSON or JSON text."""
     if fmt not in FORMATS:
-        raise ConfigError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        raise InvalidOption("format", fmt, f"must be one of {', '.join(FORMATS)}")
     with engine.connect() as conn:
         col = resolve(conn, collection)
-        current = sets.require_set(conn, col)
+        current = cellsets.require_current(conn, col)
         rows = (
             driver(conn)
             .execute(

@@ -9,127 +9,112 @@ one is refused, as it would leave images in no cell. Cells without images are dr
 
 import math
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import Engine
-
-from geolocate.cells import sets
-from geolocate.cells.points import Circle, Scratch, StagedPoints, Workers, drop_stale_scratch
-from geolocate.cells.points import scratch as make_scratch
-from geolocate.cells.splitter import BuildReport, Progress, report_of
-from geolocate.errors import ConfigError, EmptyCollection
+from geolocate.cells import build, sets
+from geolocate.cells.build import BuildReport
+from geolocate.cells.geometry import grid_offsets
+from geolocate.cells.points import Circle, Scratch, StagedPoints, Workers
+from geolocate.errors import InvalidOption
+from geolocate.progress import Progress, note, silent
+from geolocate.workspace import Workspace
 
 MAX_CELLS = 500_000
 ALL = 2**31 - 1
 
 
-def validate(radius: float | None, spacing: float | None) -> tuple[float, float]:
-    if radius is None:
-        raise ConfigError("--scheme fixed needs --radius (metres), e.g. --radius 2000")
-    if not (radius > 0 and math.isfinite(radius)):
-        raise ConfigError(f"--radius must be a positive number of metres, got {radius}")
-    spacing = radius * math.sqrt(2) if spacing is None else spacing
-    if not (spacing > 0 and math.isfinite(spacing)):
-        raise ConfigError(f"--spacing must be a positive number of metres, got {spacing}")
-    if spacing > radius * math.sqrt(2) * (1 + 1e-12):
-        raise ConfigError(
-            f"--spacing {spacing:g} is wider than radius x sqrt(2) = {radius * math.sqrt(2):g}: "
-            "the circles would leave gaps with images in no cell"
-        )
-    return float(radius), float(spacing)
+@dataclass(frozen=True)
+class FixedOptions:
+    """A fixed-radius grid build (the baseline)."""
+
+    radius: float | None = None  # metres; required
+    spacing: float | None = None  # metres; None: radius x sqrt(2), the widest without gaps
+    connections: int = 2  # database connections counting members in parallel
+    purpose: str = "serving"
+    extra_params: dict[str, Any] = field(default_factory=dict)
+
+    def resolved(self) -> tuple[float, float]:
+        """(radius, spacing), checked."""
+        radius = self.radius
+        if radius is None:
+            raise InvalidOption("radius", None, "is needed by the fixed scheme (metres, e.g. 2000)")
+        if not (radius > 0 and math.isfinite(radius)):
+            raise InvalidOption("radius", radius, "must be a positive number of metres")
+        spacing = radius * math.sqrt(2) if self.spacing is None else self.spacing
+        if not (spacing > 0 and math.isfinite(spacing)):
+            raise InvalidOption("spacing", spacing, "must be a positive number of metres")
+        if spacing > radius * math.sqrt(2) * (1 + 1e-12):
+            raise InvalidOption(
+                "spacing",
+                spacing,
+                f"is wider than radius x sqrt(2) = {radius * math.sqrt(2):g}: "
+                "the circles would leave gaps with images in no cell",
+            )
+        if self.connections < 1:
+            raise InvalidOption("connections", self.connections, "must be at least 1")
+        return float(radius), float(spacing)
 
 
 def lattice_candidates(raw: Any, source_sql: str, radius: float, spacing: float) -> list[Circle]:
     """Grid centres whose circle may hold an image of ``source_sql`` (x, y columns)."""
-    k = math.ceil(radius / spacing)
+    offsets = grid_offsets(radius, spacing)
     n_squares = raw.execute(
         f"SELECT count(*) FROM (SELECT DISTINCT floor(x / %(s)s), floor(y / %(s)s) "
         f"FROM ({source_sql}) src) q",
         {"s": spacing},
     ).fetchone()[0]
-    if n_squares * (k + 1) ** 2 > MAX_CELLS:
-        raise ConfigError(
-            f"a radius of {radius:g} m would make more than {MAX_CELLS:,} cells here: "
-            "choose a larger --radius"
+    # about (k + 1)^2 distinct cells per occupied square, for k = ceil(radius / spacing)
+    if n_squares * (len(offsets) // 2) ** 2 > MAX_CELLS:
+        raise InvalidOption(
+            "radius", radius, f"would make more than {MAX_CELLS:,} cells here: choose a larger one"
         )
     rows = raw.execute(
         "SELECT DISTINCT q.i + dx, q.j + dy FROM (SELECT DISTINCT floor(x / %(s)s)::bigint AS i, "
         f"floor(y / %(s)s)::bigint AS j FROM ({source_sql}) src) q, "
-        "generate_series(-%(k)s, %(k)s + 1) dx, generate_series(-%(k)s, %(k)s + 1) dy",
-        {"s": spacing, "k": k},
+        "generate_series(%(lo)s::int, %(hi)s::int) dx, "
+        "generate_series(%(lo)s::int, %(hi)s::int) dy",
+        {"s": spacing, "lo": offsets.start, "hi": offsets.stop - 1},
     ).fetchall()
     return [Circle(int(i) * spacing, int(j) * spacing, radius) for i, j in rows]
 
 
 def build_fixed(
-    engine: Engine,
-    collection: str,
-    *,
-    radius: float | None,
-    spacing: float | None = None,
-    workers: int = 2,
-    progress: Progress | None = None,
-    purpose: str = "serving",
-    extra_params: dict[str, Any] | None = None,
+    ws: Workspace, options: FixedOptions, progress: Progress = silent, *, overwrite: bool = False
 ) -> BuildReport:
-    """Build a new fixed-radius cell set of ``collection`` (one transaction).
+    """Build a new fixed-radius cell set of the workspace's collection (one transaction).
 
-    A ``baseline`` ``purpose`` writes a set that never becomes current (``evaluate
-    --schemes``); ``extra_params`` are recorded in the set's params beside the build's own.
+    Unless ``overwrite``, a current set that already is this grid over the same images is
+    kept and reported with ``reused``.
     """
-    radius, spacing = validate(radius, spacing)
+    radius, spacing = options.resolved()
+    params = {"radius_m": radius, "spacing_m": spacing, **options.extra_params}
     t0 = time.perf_counter()
+    col, done = build.start(ws, "fixed", params, options.purpose, overwrite, progress)
+    if done is not None:
+        return done
     seconds: dict[str, float] = {}
-    with engine.connect() as conn:
-        col = sets.find_collection(conn, collection)
-        with sets.build_lock(conn, col) as pub:
-            drop_stale_scratch(pub, col.id)
-            with make_scratch(engine, col.id, staged=True) as tmp:
-                seconds["stage"] = time.perf_counter() - t0
-                published, leaves = _build(
-                    engine, pub, col, tmp, radius, spacing, workers, purpose, extra_params or {}
-                )
-                if progress:
-                    progress(f"{len(leaves):,} fixed cells of radius {radius:,.0f} m")
+    with build.staged(ws, col) as (pub, tmp):
+        seconds["stage"] = time.perf_counter() - t0
+        leaves = _grid(ws, pub, tmp, radius, spacing, options.connections)
+        published = build.publish(pub, col, tmp, "fixed", params, leaves, options.purpose)
+        note(progress, f"{len(leaves):,} fixed cells of radius {radius:,.0f} m")
     seconds["total"] = time.perf_counter() - t0
-    return report_of(col.name, published, tmp.n_points, leaves, [], seconds)
+    return build.report_of(col.name, published, tmp.n_points, leaves, [], seconds)
 
 
-def _build(
-    engine: Engine,
-    pub: Any,
-    col: sets.CollectionRef,
-    tmp: Scratch,
-    radius: float,
-    spacing: float,
-    workers: int,
-    purpose: str,
-    extra_params: dict[str, Any],
-) -> tuple[sets.SetRef, list[sets.Leaf]]:
+def _grid(
+    ws: Workspace, pub: Any, tmp: Scratch, radius: float, spacing: float, connections: int
+) -> list[sets.Leaf]:
+    """The non-empty grid cells over the staged positions (member lists in tmp.results)."""
     assert tmp.points is not None
-    if tmp.n_points == 0:
-        raise EmptyCollection(
-            f"collection '{col.name}' has no images: ingest some, then build its cells"
-        )
     source = f"SELECT p[0] AS x, p[1] AS y FROM {tmp.points}"
     candidates = lattice_candidates(pub, source, radius, spacing)
     ids = sets.reserve_ids(pub, len(candidates))
     circles = [Circle(c.x, c.y, c.radius, i) for c, i in zip(candidates, ids, strict=True)]
-    pool = Workers(engine, StagedPoints(tmp.points), tmp.results, workers)
+    pool = Workers(ws.engine, StagedPoints(tmp.points), tmp.results, connections)
     try:
         counts = pool.count(circles, cap=None, keep_upto=ALL)
     finally:
         pool.close()
-    leaves = [sets.Leaf(c, 0, 0) for c, (n, _) in zip(circles, counts, strict=True) if n > 0]
-    with pub.transaction():
-        published = sets.publish(
-            pub,
-            col,
-            scheme="fixed",
-            params={"radius_m": radius, "spacing_m": spacing, **extra_params},
-            leaves=leaves,
-            results=tmp.results,
-            n_images=tmp.n_points,
-            purpose=purpose,
-        )
-    return published, leaves
+    return [sets.Leaf(c, 0, 0) for c, (n, _) in zip(circles, counts, strict=True) if n > 0]

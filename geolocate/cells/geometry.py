@@ -20,6 +20,7 @@ splitter never does.
 import math
 import random
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +56,32 @@ def child_centres(x: float, y: float, radius: float, orientation: int) -> list[t
 def covered_radius(radius: float) -> float:
     """The radius the membership test uses: the cell's radius plus the tolerance."""
     return radius + MEMBER_TOLERANCE_M
+
+
+def grid_offsets(radius: float, spacing: float) -> range:
+    """The fixed grid's one enumeration: the offsets, in grid steps, from the square
+    ``(floor(x / spacing), floor(y / spacing))`` holding a point to every grid centre
+    ``(i * spacing, j * spacing)`` whose circle of ``radius`` can hold that point."""
+    k = math.ceil(radius / spacing)
+    return range(-k, k + 2)
+
+
+def fixed_members(
+    x: NDArray[np.float64], y: NDArray[np.float64], radius: float, spacing: float
+) -> Iterator[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]]:
+    """For each grid offset: every point's grid cell (i, j) at that offset, and whether the
+    point lies inside it (the membership test of every cell build)."""
+    q2 = covered_radius(radius) ** 2
+    i0 = np.floor(x / spacing).astype(np.int64)
+    j0 = np.floor(y / spacing).astype(np.int64)
+    offsets = grid_offsets(radius, spacing)
+    for di in offsets:
+        ci = i0 + di
+        dx = x - ci.astype(np.float64) * spacing
+        for dj in offsets:
+            cj = j0 + dj
+            dy = y - cj.astype(np.float64) * spacing
+            yield ci, cj, dx * dx + dy * dy <= q2
 
 
 class CellRegistry:

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy import Engine
 
-from geolocate.cells import sets
-from geolocate.cells.points import DB, USABLE, driver
+from geolocate.catalogue import cellsets
+from geolocate.catalogue.collections import USABLE
+from geolocate.catalogue.sql import DB, driver
 from geolocate.cells.stats import CellRow, cells_of, resolve
 from geolocate.errors import ConfigError
 
@@ -28,7 +29,7 @@ def write_plots(engine: Engine, folder: Path, collection: str | None = None) -> 
         raise ConfigError(f"cannot create the plot folder {folder} ({exc.strerror})") from None
     with engine.connect() as conn:
         col = resolve(conn, collection)
-        current = sets.require_set(conn, col)
+        current = cellsets.require_current(conn, col)
         cells = cells_of(conn, current.id)
         density, extent = _density(conn, col.id, cells)
     title = f"{col.name}: {current.scheme} cells, version {current.version}"

@@ -21,26 +21,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import psycopg
-from sqlalchemy import Connection, Engine
+from sqlalchemy import Engine
 
+from geolocate.catalogue.collections import USABLE
+from geolocate.catalogue.sql import DB, driver
 from geolocate.cells.geometry import covered_radius
 
 STAGING_SCHEMA = "cell_staging"
-USABLE = "status <> 'failed'"
-"""Images that take part in cells: every image with a position except failed ones."""
-
-
-DB = Connection | psycopg.Connection[Any]
-"""A SQLAlchemy connection or the psycopg connection under one."""
-
-
-def driver(conn: DB) -> "psycopg.Connection[Any]":
-    """The psycopg connection under a SQLAlchemy one (same transaction)."""
-    if isinstance(conn, psycopg.Connection):
-        return conn
-    raw = conn.connection.driver_connection
-    assert isinstance(raw, psycopg.Connection)
-    return raw
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Cell set versions: find the collection, take its build lock, publish a new version.
+"""Cell set versions: take a collection's build lock, publish a new version.
 
 Every build or update writes a new version of a collection's cells in one transaction
 (the *publishing* transaction). A build first takes an advisory lock on the collection, so
@@ -17,28 +17,16 @@ from typing import Any
 import psycopg
 from sqlalchemy import Connection
 
-from geolocate.cells.points import DB, Circle, driver
-from geolocate.errors import CellBuildBusy, CellSetMissing, CollectionNotFound
+from geolocate.catalogue import locks
+from geolocate.catalogue.cellsets import CellSet
+from geolocate.catalogue.collections import Collection
+from geolocate.catalogue.locks import Lock
+from geolocate.catalogue.sql import DB, driver
+from geolocate.cells.points import Circle
+from geolocate.errors import CellBuildBusy
 
-LOCK_CLASS = 0x63656C6C
-"""First key of the build lock ('cell' in ASCII); the collection id is the second."""
 CIRCLE_SEGMENTS = 16
 """Quarter-circle segments of the display polygon (its vertices include the 4 extremes)."""
-
-
-@dataclass(frozen=True)
-class CollectionRef:
-    id: int
-    name: str
-    srid: int
-
-
-@dataclass(frozen=True)
-class SetRef:
-    id: int
-    version: int
-    scheme: str
-    params: dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -51,85 +39,26 @@ class Leaf:
     over_limit: bool = False
 
 
-def find_collection(conn: DB, name: str) -> CollectionRef:
-    raw = driver(conn)
-    row = raw.execute("SELECT id, name, srid FROM collections WHERE name = %s", (name,)).fetchone()
-    if row is None:
-        known = [r[0] for r in raw.execute("SELECT name FROM collections ORDER BY name LIMIT 11")]
-        hint = (
-            "known: " + ", ".join(known[:10]) + (", ..." if len(known) > 10 else "")
-            if known
-            else "there are no collections yet"
-        )
-        raise CollectionNotFound(f"collection '{name}' does not exist ({hint})")
-    return CollectionRef(int(row[0]), str(row[1]), int(row[2]))
-
-
 @contextmanager
-def build_lock(conn: Connection, collection: CollectionRef) -> Iterator["psycopg.Connection[Any]"]:
-    """Hold the build lock of ``collection`` (or raise CellBuildBusy); yields the psycopg
-    connection in autocommit mode, for the caller to open the publishing transaction on.
-
-    The lock is a session-level advisory lock, released on exit (or when the connection
-    dies with a killed build), rather than a transaction one: a transaction held open
-    through the whole split would stop VACUUM from marking the staged positions visible,
-    and every index-only scan of the split would turn into heap fetches.
-    """
+def build_lock(conn: Connection, collection: Collection) -> Iterator["psycopg.Connection[Any]"]:
+    """Hold the cell build lock of ``collection`` (or raise CellBuildBusy); yields the
+    psycopg connection in autocommit mode, for the caller to open the publishing
+    transaction on. The lock is held outside transactions (see :mod:`geolocate.catalogue.locks`)."""
     raw = driver(conn)
-    raw.rollback()  # end whatever the look-ups began; the lock is held outside transactions
+    raw.rollback()  # end whatever the look-ups began
     raw.autocommit = True
+
+    def busy(who: str) -> CellBuildBusy:
+        return CellBuildBusy(
+            f"another cells build or update of collection '{collection.name}' is "
+            f"running{who}: wait for it to finish, then run this again"
+        )
+
     try:
-        got = raw.execute(
-            "SELECT pg_try_advisory_lock(%s, %s)", (LOCK_CLASS, collection.id)
-        ).fetchone()
-        if not (got is not None and got[0]):
-            raise CellBuildBusy(busy_message(raw, collection))
-        try:
+        with locks.exclusive(raw, Lock.CELLS, collection.id, busy):
             yield raw
-        finally:
-            raw.execute("SELECT pg_advisory_unlock(%s, %s)", (LOCK_CLASS, collection.id))
     finally:
         raw.autocommit = False
-
-
-def busy_message(raw: "psycopg.Connection[Any]", collection: CollectionRef) -> str:
-    holder = raw.execute(
-        "SELECT a.pid, a.backend_start FROM pg_locks l JOIN pg_stat_activity a ON a.pid = l.pid "
-        "WHERE l.locktype = 'advisory' AND l.classid = %s::oid AND l.objid = %s::oid "
-        "AND l.granted LIMIT 1",
-        (LOCK_CLASS, collection.id),
-    ).fetchone()
-    who = (
-        f" (PostgreSQL pid {holder[0]}, connected {holder[1]:%Y-%m-%d %H:%M:%S})" if holder else ""
-    )
-    return (
-        f"another cells build or update of collection '{collection.name}' is running{who}: "
-        "wait for it to finish, then run this again"
-    )
-
-
-def current_set(conn: DB, collection: CollectionRef) -> SetRef | None:
-    row = (
-        driver(conn)
-        .execute(
-            "SELECT id, version, scheme, params FROM cell_sets WHERE id = current_cell_set(%s)",
-            (collection.id,),
-        )
-        .fetchone()
-    )
-    if row is None:
-        return None
-    return SetRef(int(row[0]), int(row[1]), str(row[2]), dict(row[3]))
-
-
-def require_set(conn: DB, collection: CollectionRef) -> SetRef:
-    found = current_set(conn, collection)
-    if found is None:
-        raise CellSetMissing(
-            f"collection '{collection.name}' has no cells yet: run "
-            f"`geolocate cells build --collection {collection.name}` first"
-        )
-    return found
 
 
 def reserve_ids(conn: DB, n: int) -> list[int]:
@@ -145,17 +74,17 @@ def reserve_ids(conn: DB, n: int) -> list[int]:
 
 def publish(
     conn: DB,
-    collection: CollectionRef,
+    collection: Collection,
     *,
     scheme: str,
     params: dict[str, Any],
     leaves: list[Leaf],
     results: str,
-    based_on: SetRef | None = None,
+    based_on: CellSet | None = None,
     carried: list[int] | None = None,
     n_images: int,
     purpose: str = "serving",
-) -> SetRef:
+) -> CellSet:
     """Write a new version: ``leaves`` (members from ``results``) plus ``carried`` cells.
 
     A ``baseline`` purpose writes a set that never becomes current (evaluation only).
@@ -229,4 +158,4 @@ def publish(
         "n_cells = (SELECT count(*) FROM cell_set_cells WHERE set_id = s.id) WHERE s.id = %s",
         (n_images, set_id),
     )
-    return SetRef(set_id, version, scheme, params)
+    return CellSet(set_id, version, scheme, params, purpose)

@@ -11,13 +11,13 @@ breadth-first order is as good as any and lets each level run as one batch.
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import Engine
-
-from geolocate.cells import sets
+from geolocate.catalogue.cellsets import CellSet
+from geolocate.catalogue.collections import Collection
+from geolocate.cells import build, sets
+from geolocate.cells.build import BuildReport, LevelReport
 from geolocate.cells.geometry import (
     CellRegistry,
     child_centres,
@@ -25,63 +25,49 @@ from geolocate.cells.geometry import (
     covered_radius,
     other_orientation,
 )
-from geolocate.cells.points import (
-    Circle,
-    Scratch,
-    StagedPoints,
-    Workers,
-    drop_stale_scratch,
-    scratch,
-)
-from geolocate.errors import ConfigError, EmptyCollection
+from geolocate.cells.points import Circle, Scratch, StagedPoints, Workers
+from geolocate.errors import EmptyCollection, InvalidOption
+from geolocate.progress import Progress, note, silent
+from geolocate.workspace import Workspace
 
 COUNTS = ("images", "features")
 MAX_DEPTH = 60
 ROOT_DIRECTIONS = 256
 
 
-@dataclass
-class LevelReport:
-    depth: int
-    radius_m: float
-    candidates: int
-    kept: int
-    split: int
-    seconds: float
+@dataclass(frozen=True)
+class DynamicOptions:
+    """A dynamic-radius build (the paper's splitter)."""
 
+    n_max: int = 10_000  # most images (or features) per cell
+    count: str = "images"  # what n_max counts: images or features
+    min_radius: float = 25.0  # never split below this radius (metres)
+    alternate: bool = True  # alternate 0/45 degree split orientations
+    connections: int = 2  # database connections counting members in parallel
+    purpose: str = "serving"  # 'baseline': a set that never becomes current
+    extra_params: dict[str, Any] = field(default_factory=dict)  # recorded with the set
 
-@dataclass
-class BuildReport:
-    """What a build or update did, for the CLI and the bench."""
+    def validate(self) -> None:
+        if self.n_max < 1:
+            raise InvalidOption("n_max", self.n_max, "must be at least 1")
+        if self.count not in COUNTS:
+            raise InvalidOption("count", self.count, f"must be one of {', '.join(COUNTS)}")
+        if not self.min_radius > 0 or not math.isfinite(self.min_radius):
+            raise InvalidOption(
+                "min_radius", self.min_radius, "must be a positive number of metres"
+            )
+        if self.connections < 1:
+            raise InvalidOption("connections", self.connections, "must be at least 1")
 
-    collection: str
-    scheme: str
-    set_id: int
-    version: int
-    n_cells: int
-    n_images: int
-    min_radius_m: float
-    max_radius_m: float
-    max_depth: int
-    over_limit: list[int] = field(default_factory=list)
-    seconds: dict[str, float] = field(default_factory=dict)
-    levels: list[LevelReport] = field(default_factory=list)
-    changed: dict[str, list[int]] = field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-Progress = Callable[[str], None]
-
-
-def validate(n_max: int, count: str, min_radius: float) -> None:
-    if n_max < 1:
-        raise ConfigError(f"--n-max must be at least 1, got {n_max}")
-    if count not in COUNTS:
-        raise ConfigError(f"--count must be one of {', '.join(COUNTS)}, got {count!r}")
-    if not min_radius > 0 or not math.isfinite(min_radius):
-        raise ConfigError(f"--min-radius must be a positive number of metres, got {min_radius}")
+    def params(self) -> dict[str, Any]:
+        """What the set records of this build (its root is added once known)."""
+        return {
+            "n_max": self.n_max,
+            "count": self.count,
+            "min_radius_m": self.min_radius,
+            "alternate": self.alternate,
+            **self.extra_params,
+        }
 
 
 def root_circle(raw: Any, table: str) -> tuple[float, float, float]:
@@ -139,7 +125,7 @@ def split(
     registry: CellRegistry | None = None,
     start_depths: list[int] | None = None,
     start_orientations: list[int] | None = None,
-    progress: Progress | None = None,
+    progress: Progress = silent,
 ) -> tuple[list[sets.Leaf], list[LevelReport]]:
     """Grow the split tree from ``roots`` level by level; returns the cells kept.
 
@@ -195,153 +181,73 @@ def split(
             depth, radius, len(circles), kept, n_split, time.perf_counter() - started
         )
         levels.append(report)
-        if progress:
-            progress(
-                f"depth {depth}: radius {radius:,.0f} m, {len(circles)} cells, "
-                f"{kept} kept, {n_split} split ({report.seconds:.1f} s)"
-            )
+        note(
+            progress,
+            f"depth {depth}: radius {radius:,.0f} m, {len(circles)} cells, "
+            f"{kept} kept, {n_split} split ({report.seconds:.1f} s)",
+        )
     return leaves, levels
 
 
 def build_dynamic(
-    engine: Engine,
-    collection: str,
-    *,
-    n_max: int,
-    count: str = "images",
-    min_radius: float = 25.0,
-    alternate: bool = True,
-    workers: int = 2,
-    progress: Progress | None = None,
-    purpose: str = "serving",
-    extra_params: dict[str, Any] | None = None,
+    ws: Workspace, options: DynamicOptions, progress: Progress = silent, *, overwrite: bool = False
 ) -> BuildReport:
-    """Build a new dynamic cell set of ``collection`` (one transaction, refused if busy).
-
-    A ``baseline`` ``purpose`` writes a set that never becomes current (``evaluate
-    --schemes``); ``extra_params`` are recorded in the set's params beside the build's own.
+    """Build a new dynamic cell set of the workspace's collection (one transaction, refused
+    if another build runs). Unless ``overwrite``, a current set that already is this build
+    (same parameters, same images) is kept and reported with ``reused``.
     """
-    validate(n_max, count, min_radius)
+    options.validate()
     t0 = time.perf_counter()
+    col, done = build.start(ws, "dynamic", options.params(), options.purpose, overwrite, progress)
+    if done is not None:
+        return done
     seconds: dict[str, float] = {}
-    with engine.connect() as conn:
-        col = sets.find_collection(conn, collection)
-        with sets.build_lock(conn, col) as pub:
-            drop_stale_scratch(pub, col.id)
-            with scratch(engine, col.id, staged=True) as tmp:
-                assert tmp.points is not None
-                seconds["stage"] = time.perf_counter() - t0
-                published, leaves, levels = _split_staged(
-                    engine,
-                    pub,
-                    col,
-                    tmp,
-                    n_max,
-                    count,
-                    min_radius,
-                    alternate,
-                    workers,
-                    seconds,
-                    progress,
-                    purpose,
-                    extra_params or {},
-                )
+    with build.staged(ws, col) as (pub, tmp):
+        seconds["stage"] = time.perf_counter() - t0
+        published, leaves, levels = _split_staged(ws, pub, col, tmp, options, seconds, progress)
     seconds["total"] = time.perf_counter() - t0
-    return report_of(col.name, published, tmp.n_points, leaves, levels, seconds)
+    return build.report_of(col.name, published, tmp.n_points, leaves, levels, seconds)
 
 
 def _split_staged(
-    engine: Engine,
+    ws: Workspace,
     pub: Any,
-    col: sets.CollectionRef,
+    col: Collection,
     tmp: Scratch,
-    n_max: int,
-    count: str,
-    min_radius: float,
-    alternate: bool,
-    workers: int,
+    options: DynamicOptions,
     seconds: dict[str, float],
-    progress: Progress | None,
-    purpose: str,
-    extra_params: dict[str, Any],
-) -> tuple[sets.SetRef, list[sets.Leaf], list[LevelReport]]:
+    progress: Progress,
+) -> tuple[CellSet, list[sets.Leaf], list[LevelReport]]:
     assert tmp.points is not None
-    if tmp.n_points == 0:
-        raise EmptyCollection(
-            f"collection '{col.name}' has no images: ingest some, then build its cells"
-        )
-    if count == "features":
+    if options.count == "features":
         has = pub.execute(f"SELECT bool_or(nf > 0) FROM {tmp.points}").fetchone()
         if not (has and has[0]):
             raise EmptyCollection(
                 f"no image of collection '{col.name}' has features yet: extract them "
-                "first, or count images (--count images)"
+                "first, or count images"
             )
     t = time.perf_counter()
     root = root_circle(pub, tmp.points)
     seconds["root"] = time.perf_counter() - t
-    if progress:
-        progress(f"{tmp.n_points:,} positions staged; root circle radius {root[2]:,.0f} m")
+    note(progress, f"{tmp.n_points:,} positions staged; root circle radius {root[2]:,.0f} m")
     t = time.perf_counter()
-    pool = Workers(engine, StagedPoints(tmp.points), tmp.results, workers)
+    pool = Workers(ws.engine, StagedPoints(tmp.points), tmp.results, options.connections)
     try:
         leaves, levels = split(
             pub,
             pool,
             [root],
-            n_max=n_max,
-            count=count,
-            min_radius=min_radius,
-            alternate=alternate,
+            n_max=options.n_max,
+            count=options.count,
+            min_radius=options.min_radius,
+            alternate=options.alternate,
             progress=progress,
         )
     finally:
         pool.close()
     seconds["split"] = time.perf_counter() - t
     t = time.perf_counter()
-    params = {
-        "n_max": n_max,
-        "count": count,
-        "min_radius_m": min_radius,
-        "alternate": alternate,
-        "root": {"x": root[0], "y": root[1], "radius_m": root[2]},
-        **extra_params,
-    }
-    with pub.transaction():  # the publishing transaction
-        published = sets.publish(
-            pub,
-            col,
-            scheme="dynamic",
-            params=params,
-            leaves=leaves,
-            results=tmp.results,
-            n_images=tmp.n_points,
-            purpose=purpose,
-        )
+    params = {**options.params(), "root": {"x": root[0], "y": root[1], "radius_m": root[2]}}
+    published = build.publish(pub, col, tmp, "dynamic", params, leaves, options.purpose)
     seconds["publish"] = time.perf_counter() - t
     return published, leaves, levels
-
-
-def report_of(
-    name: str,
-    published: sets.SetRef,
-    n_images: int,
-    leaves: list[sets.Leaf],
-    levels: list[LevelReport],
-    seconds: dict[str, float],
-) -> BuildReport:
-    radii = [leaf.circle.radius for leaf in leaves] or [0.0]
-    return BuildReport(
-        collection=name,
-        scheme=published.scheme,
-        set_id=published.id,
-        version=published.version,
-        n_cells=len(leaves),
-        n_images=n_images,
-        min_radius_m=min(radii),
-        max_radius_m=max(radii),
-        max_depth=max((leaf.depth for leaf in leaves), default=0),
-        over_limit=[leaf.circle.id for leaf in leaves if leaf.over_limit],
-        seconds=seconds,
-        levels=levels,
-    )

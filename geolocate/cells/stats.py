@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine
 
-from geolocate.cells import sets
-from geolocate.cells.points import DB, driver
+from geolocate.catalogue import cellsets, collections
+from geolocate.catalogue.collections import Collection
+from geolocate.catalogue.sql import DB, driver
 from geolocate.errors import CellSetMissing, ConfigError
 
 TWO_PI = 2.0 * math.pi
@@ -104,10 +105,10 @@ class CellRow:
     over_limit: bool
 
 
-def resolve(conn: DB, collection: str | None) -> sets.CollectionRef:
+def resolve(conn: DB, collection: str | None) -> Collection:
     """The named collection, or the only one that has cells."""
     if collection is not None:
-        return sets.find_collection(conn, collection)
+        return collections.require(conn, collection)
     names = [
         str(r[0])
         for r in driver(conn).execute(
@@ -116,12 +117,12 @@ def resolve(conn: DB, collection: str | None) -> sets.CollectionRef:
         )
     ]
     if not names:
-        raise CellSetMissing("no collection has cells yet: run `geolocate cells build` first")
+        raise CellSetMissing("no collection has cells yet", step="cells build")
     if len(names) > 1:
         raise ConfigError(
-            f"several collections have cells ({', '.join(names)}): choose one with --collection"
+            f"several collections have cells ({', '.join(names)}): name the collection"
         )
-    return sets.find_collection(conn, names[0])
+    return collections.require(conn, names[0])
 
 
 def cells_of(conn: DB, set_id: int) -> list[CellRow]:
@@ -193,12 +194,7 @@ def cell_stats(engine: Engine, collection: str | None = None) -> dict[str, Any]:
     """Statistics of the current cell set of ``collection``."""
     with engine.connect() as conn:
         col = resolve(conn, collection)
-        current = sets.require_set(conn, col)
-        n_images = (
-            driver(conn)
-            .execute("SELECT n_images FROM cell_sets WHERE id = %s", (current.id,))
-            .fetchone()
-        )
+        current = cellsets.require_current(conn, col)
         cells = cells_of(conn, current.id)
     report = {
         "collection": col.name,
@@ -207,7 +203,7 @@ def cell_stats(engine: Engine, collection: str | None = None) -> dict[str, Any]:
         "version": current.version,
         "scheme": current.scheme,
         "params": current.params,
-        "n_images_covered": int(n_images[0]) if n_images else 0,
+        "n_images_covered": current.n_images,
     }
     report.update(summarize(cells))
     return report

@@ -24,23 +24,30 @@ from typing import Any
 
 from sqlalchemy import Engine
 
+from geolocate.catalogue import cellsets, collections
+from geolocate.catalogue.cellsets import CellSet
+from geolocate.catalogue.collections import USABLE, Collection
 from geolocate.cells import sets
+from geolocate.cells.build import BuildReport, LevelReport, report_of, reused_report
 from geolocate.cells.fixed import lattice_candidates
 from geolocate.cells.geometry import CellRegistry
-from geolocate.cells.points import USABLE, Circle, ImagePoints, Workers, drop_stale_scratch
+from geolocate.cells.points import Circle, ImagePoints, Workers, drop_stale_scratch
 from geolocate.cells.points import scratch as make_scratch
-from geolocate.cells.splitter import BuildReport, LevelReport, Progress, report_of, split
+from geolocate.cells.splitter import split
+from geolocate.progress import Progress, note, silent
+from geolocate.workspace import Workspace
 
 UNLIMITED = 2**31 - 2
 
 
-def update(engine: Engine, collection: str, *, progress: Progress | None = None) -> BuildReport:
+def update(ws: Workspace, progress: Progress = silent) -> BuildReport:
     """Add the collection's new images to its current cell set, as a new version."""
     t0 = time.perf_counter()
+    engine = ws.engine
     with engine.connect() as conn:
-        col = sets.find_collection(conn, collection)
+        col = collections.require(conn, ws.collection)
         with sets.build_lock(conn, col) as pub:
-            current = sets.require_set(pub, col)
+            current = cellsets.require_current(pub, col)
             drop_stale_scratch(pub, col.id)
             with make_scratch(engine, col.id, staged=False) as tmp:
                 result = _update(engine, pub, col, current, tmp.results, progress)
@@ -51,10 +58,10 @@ def update(engine: Engine, collection: str, *, progress: Progress | None = None)
 def _update(
     engine: Engine,
     pub: Any,
-    col: sets.CollectionRef,
-    current: sets.SetRef,
+    col: Collection,
+    current: CellSet,
     results: str,
-    progress: Progress | None,
+    progress: Progress,
 ) -> BuildReport:
     new_table = results.replace("_results_", "_new_")
     pub.execute(
@@ -75,11 +82,11 @@ def _update(
 def _fold_in(
     engine: Engine,
     pub: Any,
-    col: sets.CollectionRef,
-    current: sets.SetRef,
+    col: Collection,
+    current: CellSet,
     results: str,
     new_table: str,
-    progress: Progress | None,
+    progress: Progress,
 ) -> BuildReport:
     seconds: dict[str, float] = {}
     n_new = int(pub.execute(f"SELECT count(*) FROM {new_table}").fetchone()[0])
@@ -88,25 +95,12 @@ def _fold_in(
         "FROM cell_set_cells sc JOIN cells cl ON cl.id = sc.cell_id WHERE sc.set_id = %s",
         (current.id,),
     ).fetchall()
-    base_images = int(
-        pub.execute("SELECT n_images FROM cell_sets WHERE id = %s", (current.id,)).fetchone()[0]
-    )
+    base_images = current.n_images
     if n_new == 0:
-        if progress:
-            progress(f"no new images: version {current.version} is up to date")
-        return BuildReport(
-            collection=col.name,
-            scheme=current.scheme,
-            set_id=current.id,
-            version=current.version,
-            n_cells=len(cells),
-            n_images=base_images,
-            min_radius_m=min((float(c[3]) for c in cells), default=0.0),
-            max_radius_m=max((float(c[3]) for c in cells), default=0.0),
-            max_depth=max((int(c[4]) for c in cells), default=0),
-            seconds=seconds,
-            changed={"added": [], "removed": []},
-        )
+        note(progress, f"no new images: version {current.version} is up to date")
+        report = reused_report(pub, col, current)  # nothing written
+        report.changed = {"added": [], "removed": []}
+        return report
     # Cells containing a new image (the exact membership test of the splitter).
     max_r = max(float(c[3]) for c in cells)
     affected = {
@@ -189,10 +183,10 @@ def _fold_in(
             carried=carried,
             n_images=base_images + n_new,
         )
-    if progress:
-        progress(
-            f"{n_new:,} new images: {len(affected)} cells changed, {len(leaves)} cells written"
-        )
+    note(
+        progress,
+        f"{n_new:,} new images: {len(affected)} cells changed, {len(leaves)} cells written",
+    )
     report = report_of(col.name, published, base_images + n_new, leaves, levels, seconds)
     report.n_cells = len(carried) + len(leaves)
     report.changed = {

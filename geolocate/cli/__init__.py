@@ -4,29 +4,13 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
-from typer.core import TyperGroup
 
 from geolocate import __version__
+from geolocate.cli.group import Group
 from geolocate.config import Settings
-from geolocate.errors import GeolocateError
-
-err_console = Console(stderr=True)
-
-
-class _Group(TyperGroup):
-    """Root group: a GeolocateError becomes one line on stderr and its exit code."""
-
-    def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
-        try:
-            return super().invoke(ctx)
-        except GeolocateError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-            raise typer.Exit(exc.exit_code) from None
-
 
 app = typer.Typer(
-    cls=_Group,
+    cls=Group,
     name="geolocate",
     help="Tell where a photo was taken by matching it against geotagged photos.\n\n"
     "Command groups, one example each:\n\n"
@@ -89,6 +73,7 @@ from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import demo as _demo  # noqa: E402
 from geolocate.cli import evaluate as _evaluate  # noqa: E402
+from geolocate.cli import index as _index  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import report as _report  # noqa: E402
@@ -98,7 +83,7 @@ app.add_typer(_db.app, name="db")
 app.command("ingest")(_ingest.ingest)
 app.add_typer(_ingest.features_app, name="features")
 app.add_typer(_cells.app, name="cells")
-app.add_typer(_query.index_app, name="index")
+app.add_typer(_index.app, name="index")
 app.command("query")(_query.query)
 app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)

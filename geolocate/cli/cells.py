@@ -9,10 +9,14 @@ from rich.console import Console
 
 from geolocate import cells as api
 from geolocate.cli.context import settings_of
+from geolocate.cli.group import Group
+from geolocate.cli.progress import Reporter
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
+from geolocate.workspace import Workspace
 
 app = typer.Typer(
+    cls=Group,
     help="Geographic cells: overlapping circles that split a collection's images.\n\n"
     "Example: geolocate cells build --collection lund --n-max 10000",
     no_args_is_help=True,
@@ -78,7 +82,12 @@ def build(
     spacing: Annotated[
         float | None, typer.Option(help="Fixed scheme: grid spacing in metres (default r*sqrt 2).")
     ] = None,
-    workers: Annotated[int, typer.Option(help="Database connections working in parallel.")] = 2,
+    connections: Annotated[
+        int,
+        typer.Option(
+            "--connections", "--workers", help="Database connections working in parallel."
+        ),
+    ] = 2,
     as_json: AsJson = False,
 ) -> None:
     """Build a new cell set version of a collection (the previous stays until it commits).
@@ -87,25 +96,20 @@ def build(
     """
     if scheme not in ("dynamic", "fixed"):
         raise ConfigError(f"--scheme must be dynamic or fixed, got {scheme!r}")
-    if workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {workers}")
-    engine = open_catalogue(settings_of(ctx))
-    progress = None if as_json else (lambda line: err.print(line))
-    if scheme == "dynamic":
-        report = api.build_dynamic(
-            engine,
-            collection,
-            n_max=n_max,
-            count=count,
-            min_radius=min_radius,
-            alternate=not no_alternate,
-            workers=workers,
-            progress=progress,
-        )
-    else:
-        report = api.build_fixed(
-            engine, collection, radius=radius, spacing=spacing, workers=workers, progress=progress
-        )
+    ws = Workspace.open(settings_of(ctx), collection)
+    with Reporter(quiet=as_json) as progress:
+        if scheme == "dynamic":
+            options = api.DynamicOptions(
+                n_max=n_max,
+                count=count,
+                min_radius=min_radius,
+                alternate=not no_alternate,
+                connections=connections,
+            )
+            report = api.build_dynamic(ws, options, progress, overwrite=True)
+        else:
+            grid = api.FixedOptions(radius=radius, spacing=spacing, connections=connections)
+            report = api.build_fixed(ws, grid, progress, overwrite=True)
     _print_report(report, as_json)
 
 
@@ -119,8 +123,9 @@ def update(
 
     Example: geolocate cells update --collection lund
     """
-    engine = open_catalogue(settings_of(ctx))
-    report = api.update(engine, collection, progress=None if as_json else err.print)
+    ws = Workspace.open(settings_of(ctx), collection)
+    with Reporter(quiet=as_json) as progress:
+        report = api.update(ws, progress)
     _print_report(report, as_json)
 
 

@@ -10,11 +10,13 @@ from sqlalchemy.engine import make_url
 
 from geolocate import schema
 from geolocate.cli.context import settings_of
+from geolocate.cli.group import Group
 from geolocate.config import Settings
 from geolocate.database import cluster_for, connect, open_catalogue
 from geolocate.errors import ConfigError, SchemaError
 
 app = typer.Typer(
+    cls=Group,
     help="The catalogue database: the embedded PostGIS and schema migrations.\n\n"
     "Example: geolocate db status",
     no_args_is_help=True,

@@ -10,10 +10,11 @@ from rich.console import Console
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
-from geolocate.database import open_catalogue
+from geolocate.cli.progress import Reporter
 from geolocate.demo import DemoOptions, run_demo, small
 from geolocate.evaluate.metrics import Summary
-from geolocate.evaluate.tables import summary_rows
+from geolocate.evaluate.tables import side_by_side
+from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
 
@@ -95,21 +96,18 @@ def demo(
         out=out_dir,
         workers=workers,
         fresh=fresh,
-        progress=not as_json,
     )
-    engine = open_catalogue(settings)
-    say = (lambda _: None) if as_json else out.print
-    result = run_demo(engine, settings.data_dir, options, say)
+    ws = Workspace.open(settings, "demo")
+    with Reporter(quiet=as_json) as progress:
+        result = run_demo(ws, options, progress)
     if as_json:
         typer.echo(json.dumps(result.as_dict()))
         return
     labels = list(result.summaries)
-    rows = {
-        label: dict(summary_rows(Summary.from_dict(s))) for label, s in result.summaries.items()
-    }
     table = Table("measure", *[f"{label} (run {result.runs[label]})" for label in labels])
-    for measure in rows[labels[0]]:
-        table.add_row(measure, *[rows[label].get(measure, "-") for label in labels])
+    summaries = [Summary.from_dict(result.summaries[label]) for label in labels]
+    for measure, values in side_by_side(summaries):
+        table.add_row(measure, *values)
     out.print(table)
     steps = ", ".join(f"{step} {sec:.0f} s" for step, sec in result.seconds.items())
     out.print(f"took {sum(result.seconds.values()):.0f} s: {steps}")

@@ -1,7 +1,7 @@
 """`geolocate evaluate`: localize a query set with known positions and measure it."""
 
 import json
-import os
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -11,18 +11,19 @@ from rich.table import Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
-from geolocate.cli.schemes import evaluate_schemes
-from geolocate.database import open_catalogue
+from geolocate.cli.progress import Reporter
+from geolocate.cli.schemes import run_schemes
 from geolocate.errors import ConfigError
 from geolocate.evaluate import runs
-from geolocate.evaluate.job import EvaluationJob, parse_ks, parse_prior, run_evaluation
+from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.evaluate.tables import ablation_rows, pct, summary_rows
+from geolocate.evaluate.tables import ablation_rows, pct, side_by_side, summary_rows
 from geolocate.evaluate.truth import load_queries
-from geolocate.parallel import counted_task, progress_bar
+from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
 from geolocate.query.pool import PoolParams
+from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
 
@@ -124,8 +125,8 @@ def evaluate(
       geolocate evaluate --compare 3 4
       geolocate evaluate -c city --queries /tmp/city/manifest.csv --schemes dynamic,fixed,single
     """
-    settings = settings_of(ctx)
-    engine = open_catalogue(settings)
+    ws = Workspace.open(settings_of(ctx), collection)
+    engine = ws.engine
     if list_runs:
         given = ctx.get_parameter_source("collection")
         name = collection if given and given.name == "COMMANDLINE" else None
@@ -144,7 +145,7 @@ def evaluate(
         prior_radius_m=parse_prior(prior),
         seed=seed,
         ablate=ablate,
-        workers=workers or os.cpu_count() or 1,
+        workers=workers_or_all(workers),
         query=QueryOptions(
             match=MatchParams(checks=checks, max_dist_sq=max_dist),
             pool=PoolParams(unknown_below=min_confidence),
@@ -152,38 +153,51 @@ def evaluate(
         ),
     )
     if schemes is not None:
-        evaluate_schemes(
-            engine,
-            settings.data_dir,
-            collection,
-            queries,
-            options,
-            schemes,
-            label=label,
-            out_dir=out_dir,
-            plot_dir=plot,
-            workers=2,
-            as_json=as_json,
-        )
+        names = [s.strip() for s in schemes.split(",") if s.strip()]
+        run_schemes(ws, queries, options, names, label, out_dir, plot, as_json)
         return
     cases, skipped = load_queries(queries)  # bad input fails before any progress bar
-    with progress_bar(not as_json) as progress:
-        advance, start = counted_task(progress, "localizing queries")
+    with Reporter(quiet=as_json) as progress:
         job = run_evaluation(
-            engine,
-            settings.data_dir,
-            collection,
+            ws,
             cases,
             options,
+            progress,
             label=label,
             out_dir=out_dir,
             plot_dir=plot,
-            advance=advance,
-            on_start=start,
             source=str(queries),
             skipped=skipped,
+            overwrite=True,
         )
     _print_job(job, as_json)
+
+
+def parse_prior(text: str) -> float | None:
+    """``none`` -> None; ``truth:RADIUS_M`` -> the radius."""
+    if text == "none":
+        return None
+    kind, _, radius = text.partition(":")
+    try:
+        value = float(radius)
+    except ValueError:
+        value = -1.0
+    if kind != "truth" or not (value > 0 and math.isfinite(value)):
+        raise ConfigError(
+            f"--prior {text!r}: expected none or truth:RADIUS_M (e.g. truth:200, a simulated "
+            "GPS fix displaced up to 200 m from the true position)"
+        )
+    return value
+
+
+def parse_ks(text: str) -> tuple[int, ...]:
+    try:
+        ks = tuple(sorted({int(k) for k in text.split(",") if k.strip()}))
+    except ValueError:
+        ks = ()
+    if not ks or ks[0] < 1:
+        raise ConfigError(f"--k {text!r}: expected positive integers like 1,5,10,20,50")
+    return ks
 
 
 def _print_job(job: EvaluationJob, as_json: bool) -> None:
@@ -276,8 +290,6 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
             else:
                 values.append(str(r.params.get(name, "")))
         table.add_row(name, *values)
-    per_run = [dict(summary_rows(r.summary)) for r in stored]
-    measures = list(dict.fromkeys(m for rows in per_run for m in rows))
-    for m in measures:
-        table.add_row(m, *[rows.get(m, "-") for rows in per_run])
+    for measure, values in side_by_side([r.summary for r in stored]):
+        table.add_row(measure, *values)
     out.print(table)

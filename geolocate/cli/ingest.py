@@ -8,8 +8,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate.catalogue import collections
 from geolocate.cli.context import settings_of
-from geolocate.database import open_catalogue
+from geolocate.cli.group import Group
+from geolocate.cli.progress import Reporter
 from geolocate.errors import ConfigError
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
@@ -21,11 +23,13 @@ from geolocate.ingest.pipeline import (
     extract_pending,
 )
 from geolocate.ingest.pipeline import ingest as run_ingest
+from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 features_app = typer.Typer(
+    cls=Group,
     help="Feature store: extract SIFT features for registered images.\n\n"
     "Example: geolocate features extract --collection lund",
     no_args_is_help=True,
@@ -92,11 +96,10 @@ def ingest(
 
     Example: geolocate ingest ~/photos/lund --collection lund
     """
-    settings = settings_of(ctx)
-    engine = open_catalogue(settings)
+    ws = Workspace.open(settings_of(ctx), collection)
     if report:
-        with engine.connect() as conn:
-            col = catalogue.require_collection(conn, collection)
+        with ws.engine.connect() as conn:
+            col = collections.require(conn, collection)
             rows = catalogue.failure_report(conn, col.id)
         if as_json:
             typer.echo(json.dumps(rows))
@@ -108,7 +111,6 @@ def ingest(
     if not sources:
         raise ConfigError("give at least one SOURCE folder, photo or manifest (or --report)")
     options = IngestOptions(
-        collection=collection,
         srid=srid,
         positions_only=positions_only,
         workers=workers,
@@ -118,9 +120,9 @@ def ingest(
         batch_size=batch_size,
         allow_outside=allow_outside,
         role=role,
-        progress=not quiet and not as_json,
     )
-    summary = run_ingest(engine, settings.data_dir, sources, options)
+    with Reporter(quiet=quiet or as_json) as progress:
+        summary = run_ingest(ws, sources, options, progress)
     _finish(summary, as_json)
 
 
@@ -140,18 +142,17 @@ def extract(
 
     Example: geolocate features extract --collection lund --workers 2
     """
-    settings = settings_of(ctx)
-    engine = open_catalogue(settings)
+    ws = Workspace.open(settings_of(ctx), collection)
     options = IngestOptions(
-        collection=collection,
         workers=workers,
         max_side=max_side,
         max_features=max_features,
         max_pixels=max_pixels,
         batch_size=batch_size,
-        progress=not quiet and not as_json,
     )
-    _finish(extract_pending(engine, settings.data_dir, options), as_json)
+    with Reporter(quiet=quiet or as_json) as progress:
+        summary = extract_pending(ws, options, progress)
+    _finish(summary, as_json)
 
 
 def _finish(summary: IngestSummary, as_json: bool) -> None:

@@ -1,7 +1,6 @@
-"""`geolocate index` and `geolocate query`: per-cell indexes, and localizing photos."""
+"""`geolocate query`: where were these photos taken?"""
 
 import json
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -11,82 +10,17 @@ from rich.table import Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
-from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError, GeolocateError, RejectedItem
-from geolocate.index import build as index_build
-from geolocate.index.flann import IndexParams
-from geolocate.ingest import catalogue
 from geolocate.ingest.sources import IMAGE_SUFFIXES
-from geolocate.parallel import progress_bar
 from geolocate.query import prior as priors
 from geolocate.query.draw import save_matches
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, Localizer, QueryOptions, QueryResult
 from geolocate.query.pool import PoolParams
+from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
-
-index_app = typer.Typer(
-    help="Per-cell FLANN indexes.\n\nExample: geolocate index build --collection lund",
-    no_args_is_help=True,
-)
-
-
-@index_app.command("build")
-def build(
-    ctx: typer.Context,
-    collection: Collection = "default",
-    cells: Annotated[
-        str, typer.Option("--cells", help="stale (default), all, or cell ids: 3,7,12")
-    ] = "stale",
-    trees: Annotated[int, typer.Option("--trees", help="Randomized kd-trees per cell.", min=1)] = 4,
-    workers: Annotated[
-        int, typer.Option("--workers", "-j", help="Cells built at once (0: all cores).", min=0)
-    ] = 1,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-) -> None:
-    """Build the FLANN index of every cell whose index is missing, stale or damaged.
-
-    An index is stale when its cell's members or the parameters changed; a damaged one
-    (checked against its manifest) is rebuilt, never used. A build killed midway leaves the
-    previous index in service. Each cell's workers hold its descriptors in memory.
-
-    Example: geolocate index build --collection lund --workers 2
-    """
-    settings = settings_of(ctx)
-    engine = open_catalogue(settings)
-    with engine.connect() as conn:
-        col = catalogue.require_collection(conn, collection)
-    which: str | list[int]
-    if cells in ("stale", "all"):
-        which = cells
-    else:
-        try:
-            which = [int(c) for c in cells.split(",") if c.strip()]
-        except ValueError:
-            raise ConfigError(
-                f"--cells {cells!r}: expected stale, all, or ids like 3,7,12"
-            ) from None
-    params = IndexParams(trees=trees)
-    todo = index_build.plan(engine, settings.data_dir, col.id, which, params)
-    results = []
-    with progress_bar(not as_json) as progress:
-        task = progress.add_task("building indexes", total=len(todo))
-        for result in index_build.build_many(
-            engine, settings.data_dir, col.id, todo, params, workers or os.cpu_count() or 1
-        ):
-            results.append(result)
-            progress.advance(task)
-    if as_json:
-        typer.echo(json.dumps([r.__dict__ for r in results]))
-        return
-    table = Table(
-        "cell", "status", "reason", "features", "seconds", title=f"indexes of {collection}"
-    )
-    for r in results:
-        table.add_row(str(r.cell_id), r.status, r.reason, str(r.n_features), f"{r.seconds:.1f}")
-    out.print(table if results else f"all indexes of {collection!r} are up to date")
 
 
 def query(
@@ -147,8 +81,7 @@ def query(
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
     )
-    engine = open_catalogue(settings)
-    localizer = Localizer(engine, settings.data_dir, collection, options)
+    localizer = Localizer(Workspace.open(settings, collection), options)
     photos = [photo] if photo is not None else _batch_photos(batch)  # type: ignore[arg-type]
     failed = 0
     for path in photos:

@@ -9,7 +9,7 @@ from rich.console import Console
 
 from geolocate.cli.context import settings_of
 from geolocate.database import open_catalogue
-from geolocate.evaluate.report import DEFAULT_EXAMPLES, make_report
+from geolocate.evaluate.report import DEFAULT_EXAMPLES, write_report
 
 out = Console(highlight=False, soft_wrap=True)
 
@@ -44,7 +44,7 @@ def report(
     """
     settings = settings_of(ctx)
     engine = open_catalogue(settings)
-    made = make_report(engine, run, out_dir or Path(f"report-{run}"), examples)
+    made = write_report(engine, run, out_dir or Path(f"report-{run}"), examples)
     if as_json:
         typer.echo(
             json.dumps(

@@ -6,57 +6,47 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.table import Table
-from sqlalchemy import Engine
 
+from geolocate.cli.progress import Reporter
 from geolocate.evaluate import schemes as api
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.parallel import counted_task, progress_bar
+from geolocate.evaluate.tables import comparison_rows
+from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
-def evaluate_schemes(
-    engine: Engine,
-    data_dir: Path,
-    collection: str,
+def run_schemes(
+    ws: Workspace,
     queries: Path,
     options: EvalOptions,
-    schemes: str,
-    *,
+    schemes: list[str],
     label: str | None,
     out_dir: Path | None,
     plot_dir: Path | None,
-    workers: int,
     as_json: bool,
 ) -> None:
     """Run the comparison and print one table (or, with ``as_json``, the list of runs)."""
-    names = api.parse_schemes(schemes)
-    note = None if as_json else err.print
-    with progress_bar(not as_json) as progress:
-        advance, on_start = counted_task(progress, "localizing queries")
+    with Reporter(quiet=as_json) as progress:
         report = api.evaluate_schemes(
-            engine,
-            data_dir,
-            collection,
+            ws,
             queries,
             options,
-            names,
+            schemes,
+            progress,
             label=label,
             out_dir=out_dir,
             plot_dir=plot_dir,
-            workers=workers,
-            note=note,
-            advance=advance,
-            on_start=on_start,
+            overwrite=True,
         )
     if as_json:
         typer.echo(json.dumps(api.runs_json(report)))
         return
     for line in report.notes:
         err.print(f"note: {line}")
-    table = Table("measure", *[r.scheme for r in report.runs], title=f"schemes on {collection}")
-    for measure, values in api.comparison_rows(report):
+    table = Table("measure", *[r.scheme for r in report.runs], title=f"schemes on {ws.collection}")
+    for measure, values in comparison_rows(report):
         table.add_row(measure, *values)
     out.print(table)
     for r in report.runs:

@@ -5,17 +5,18 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from geolocate.cli.group import Group
+from geolocate.cli.progress import Reporter
 from geolocate.synth.geo import parse_origin
 
 app = typer.Typer(
+    cls=Group,
     help="Synthetic geotagged worlds with known answers, for tests at any scale.\n\n"
     "Example: geolocate synth city /tmp/city --images 1000 --queries 100 --seed 1",
     no_args_is_help=True,
 )
 out = Console(highlight=False, soft_wrap=True)
-err = Console(stderr=True)
 
 Origin = Annotated[str, typer.Option("--origin", help="Centre of the region, LAT,LON in degrees.")]
 Extent = Annotated[
@@ -29,13 +30,6 @@ Extent = Annotated[
 Seed = Annotated[
     int, typer.Option("--seed", help="Random seed: same seed and arguments, same bytes.")
 ]
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=err, transient=True,
-    )  # fmt: skip
 
 
 @app.command()
@@ -68,9 +62,8 @@ def city(
 
     params = CityParams(images, queries, seed, parse_origin(origin), extent_km, workers)
     params.validate()
-    with _progress() as bar:
-        task = bar.add_task("rendering", total=images + queries)
-        result = make_city(out_dir, params, overwrite, lambda n: bar.advance(task, n))
+    with Reporter() as progress:
+        result = make_city(out_dir, params, overwrite, progress)
     urban, rural = result.density_per_km2
     kinds = ", ".join(f"{n} {k}" for k, n in result.query_kinds.items()) or "none"
     out.print(
@@ -96,11 +89,8 @@ def positions(
     from geolocate.synth.positions import write_positions
 
     where = parse_origin(origin)
-    with _progress() as bar:
-        task = bar.add_task("positions", total=max(count, 0))
-        layout = write_positions(
-            out_csv, count, seed, where, extent_km, lambda n: bar.advance(task, n)
-        )
+    with Reporter() as progress:
+        layout = write_positions(out_csv, count, seed, where, extent_km, progress)
     out.print(
         f"{count} positions on {layout.n_points} sample points in a "
         f"{layout.extent_m / 1000:g} km square, {len(layout.cores)} urban cores: {out_csv}"

@@ -12,11 +12,12 @@ best-voted of each cell), so a single cell offers at most that many results.
 
 from dataclasses import replace
 
+from geolocate.catalogue.images import Place
 from geolocate.evaluate.metrics import Hit, metres
 from geolocate.evaluate.truth import QueryCase
 from geolocate.query.match import ImageMatch
 from geolocate.query.pipeline import QueryResult
-from geolocate.query.pool import Place, PoolParams, pool, rank
+from geolocate.query.pool import PoolParams, pool, rank
 
 STAGES = ("single cell", "pooled cells", "+ verification", "+ prior filter")
 

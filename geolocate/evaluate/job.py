@@ -1,22 +1,24 @@
-"""One evaluation from end to end: read the queries, localize, store the run, write files.
+"""The evaluate stage: read the queries, localize, store the run, write its files.
 
-The Python face of ``geolocate evaluate`` (a notebook calls :func:`run_evaluation`).
+The Python face of ``geolocate evaluate`` (a notebook calls :func:`run_evaluation`). Like
+every stage it decides what is already done: unless ``overwrite``, a run stored by this
+clean code version with the same parameters (same queries, cells, options, label) is
+reused instead of localizing again.
 """
 
 import json
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine
-
-from geolocate.errors import ConfigError, RejectedItem
+from geolocate.catalogue import cellsets, collections
+from geolocate.errors import ConfigError, InvalidOption, RejectedItem
 from geolocate.evaluate import plots, runs
-from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.runner import EvalOptions, Evaluation, evaluate
 from geolocate.evaluate.truth import QueryCase, load_queries
-from geolocate.ingest import catalogue
+from geolocate.hashing import sha256_hex
+from geolocate.progress import Progress, note, silent
+from geolocate.workspace import Workspace
 
 
 @dataclass
@@ -26,56 +28,29 @@ class EvaluationJob:
     out_dir: Path
     files: list[Path] = field(default_factory=list)
     skipped: list[RejectedItem] = field(default_factory=list)
-
-
-def parse_prior(text: str) -> float | None:
-    """``none`` -> None; ``truth:RADIUS_M`` -> the radius."""
-    if text == "none":
-        return None
-    kind, _, radius = text.partition(":")
-    try:
-        value = float(radius)
-    except ValueError:
-        value = -1.0
-    if kind != "truth" or not value > 0:
-        raise ConfigError(
-            f"--prior {text!r}: expected none or truth:RADIUS_M (e.g. truth:200, a simulated "
-            "GPS fix displaced up to 200 m from the true position)"
-        )
-    return value
-
-
-def parse_ks(text: str) -> tuple[int, ...]:
-    try:
-        ks = tuple(sorted({int(k) for k in text.split(",") if k.strip()}))
-    except ValueError:
-        ks = ()
-    if not ks or ks[0] < 1:
-        raise ConfigError(f"--k {text!r}: expected positive integers like 1,5,10,20,50")
-    return ks
+    reused: bool = False  # a stored run answered: nothing was localized
 
 
 def run_evaluation(
-    engine: Engine,
-    data_dir: Path,
-    collection: str,
+    ws: Workspace,
     queries: Path | list[QueryCase],
     options: EvalOptions,
+    progress: Progress = silent,
     *,
     label: str | None = None,
     out_dir: Path | None = None,
     plot_dir: Path | None = None,
     extra_params: dict[str, Any] | None = None,
-    advance: Callable[[Outcome], None] | None = None,
-    on_start: Callable[[int], None] | None = None,
     source: str | None = None,
     skipped: list[RejectedItem] | None = None,
+    overwrite: bool = False,
 ) -> EvaluationJob:
     """Evaluate, store the run, write ``queries.csv`` and ``summary.json`` (and plots).
 
     ``queries`` is a folder or CSV (read with :func:`load_queries`), or cases already read
     (then ``source`` names where from and ``skipped`` lists what could not be used).
     """
+    options.validate()
     skipped = list(skipped or [])
     if isinstance(queries, Path):
         cases, skipped = load_queries(queries)
@@ -83,31 +58,44 @@ def run_evaluation(
     else:
         cases, source = queries, source or "given"
     if not cases:
-        raise ConfigError(
-            f"--queries {source}: no usable query (photos need EXIF GPS or a manifest row)"
+        raise InvalidOption(
+            "queries", source, "holds no usable query (photos need EXIF GPS or a manifest row)"
         )
-    evaluation = evaluate(engine, data_dir, collection, cases, options, advance, on_start)
+    with ws.engine.connect() as conn:
+        col = collections.require(conn, ws.collection)
+        set_id = cellsets.get(conn, col, options.cell_set_id).id
     params = {
         "queries": source,
+        "queries_sha256": _digest(source),
         "within_m": options.within_m,
         "ks": list(options.ks),
         "prior": options.prior_label,
         "seed": options.seed,
         "ablate": options.ablate,
-        "cell_set_id": evaluation.cell_set_id,
+        "cell_set_id": set_id,
         "match": asdict(options.query.match),
         "pool": asdict(options.query.pool),
         "skipped": [str(s) for s in skipped],
         **(extra_params or {}),
     }
+    if not overwrite:
+        with ws.engine.connect() as conn:
+            stored = runs.find_reusable(conn, ws.collection, label, params)
+        if stored is not None:
+            note(progress, f"reusing run {stored.id} (same queries, cells, options and code)")
+            evaluation = Evaluation(
+                stored.outcomes, stored.summary, stored.summary.extra.get("ablation"), set_id
+            )
+            folder = Path(stored.out_dir) if stored.out_dir else _default_out(ws, stored.id)
+            files = [folder / "queries.csv", folder / "summary.json"]
+            files += _plots(evaluation, options, label, plot_dir)
+            return EvaluationJob(stored.id, evaluation, folder, files, skipped, reused=True)
+    evaluation = evaluate(ws, cases, options, progress)
     if evaluation.ablation is not None:
         evaluation.summary.extra["ablation"] = evaluation.ablation
-    with engine.begin() as conn:
-        col = catalogue.require_collection(conn, collection)
-        run_id = runs.store(
-            conn, col.id, label, params, evaluation.summary, evaluation.outcomes, None
-        )
-        folder = out_dir or data_dir / "evaluations" / f"run-{run_id}"
+    with ws.engine.begin() as conn:
+        run_id = runs.store(conn, col.id, label, params, evaluation.summary, evaluation.outcomes)
+        folder = out_dir or _default_out(ws, run_id)
         files = [
             runs.write_csv(evaluation.outcomes, options.within_m, folder / "queries.csv"),
             _write_json(
@@ -115,15 +103,34 @@ def run_evaluation(
                 {"run": run_id, "label": label, "params": params, **evaluation.summary.as_dict()},
             ),
         ]
-        if plot_dir is not None:
-            files += plots.write_plots(
-                {label or options.prior_label: evaluation.outcomes},
-                options.within_m,
-                max(options.ks),
-                plot_dir,
-            )
+        files += _plots(evaluation, options, label, plot_dir)
         runs.set_out_dir(conn, run_id, folder)
     return EvaluationJob(run_id, evaluation, folder, files, skipped)
+
+
+def _default_out(ws: Workspace, run_id: int) -> Path:
+    return ws.data_dir / "evaluations" / f"run-{run_id}"
+
+
+def _digest(source: str) -> str | None:
+    """sha256 of a query CSV (its contents decide the run), None for folders and lists."""
+    path = Path(source)
+    if path.is_dir():
+        path = path / "manifest.csv"
+    return sha256_hex(path) if path.is_file() else None
+
+
+def _plots(
+    evaluation: Evaluation, options: EvalOptions, label: str | None, plot_dir: Path | None
+) -> list[Path]:
+    if plot_dir is None:
+        return []
+    return plots.write_plots(
+        {label or options.prior_label: evaluation.outcomes},
+        options.within_m,
+        max(options.ks),
+        plot_dir,
+    )
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> Path:
@@ -131,5 +138,5 @@ def _write_json(path: Path, data: dict[str, Any]) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(data, indent=1) + "\n")
     except OSError as exc:
-        raise ConfigError(f"cannot write {path} ({exc.strerror}): choose another --out") from None
+        raise ConfigError(f"cannot write {path} ({exc.strerror}): choose another folder") from None
     return path

@@ -21,9 +21,11 @@ from typing import Any
 
 import cv2
 import numpy as np
-from sqlalchemy import Connection, Engine, text
+from sqlalchemy import Engine
 
-from geolocate.errors import ConfigError, GeolocateError
+from geolocate.catalogue import collections
+from geolocate.catalogue.sql import DB
+from geolocate.errors import GeolocateError, InvalidOption
 from geolocate.evaluate import plots, runs
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.tables import ablation_rows, summary_rows
@@ -67,15 +69,8 @@ class Report:
 
 def write_report(
     engine: Engine, run_id: int, out_dir: Path, examples: int = DEFAULT_EXAMPLES
-) -> Path:
-    """Write ``out_dir/index.html`` for a stored run; its path."""
-    return make_report(engine, run_id, out_dir, examples).path
-
-
-def make_report(
-    engine: Engine, run_id: int, out_dir: Path, examples: int = DEFAULT_EXAMPLES
 ) -> Report:
-    """:func:`write_report`, also saying which plots and examples the page holds."""
+    """Write ``out_dir/index.html`` for a stored run: its path, the plots and examples."""
     with engine.connect() as conn:
         run = runs.load(conn, run_id)
         max_side = max_side_of(conn, run.collection)
@@ -97,12 +92,10 @@ def make_report(
     return report
 
 
-def max_side_of(conn: Connection, collection: str) -> int:
+def max_side_of(conn: DB, collection: str) -> int:
     """The collection's feature ``max_side``: the frame its stored keypoints are in."""
-    params = conn.execute(
-        text("SELECT feature_params FROM collections WHERE name = :n"), {"n": collection}
-    ).scalar_one_or_none()
-    return int(params["max_side"]) if params else DEFAULT_MAX_SIDE
+    found = collections.find(conn, collection)
+    return found.max_side if found and found.feature_params else DEFAULT_MAX_SIDE
 
 
 def _plots(run: runs.StoredRun, folder: Path) -> list[tuple[str, str]]:
@@ -311,6 +304,6 @@ def _write(path: Path, page: str) -> None:
             Path(tmp).unlink(missing_ok=True)
             raise
     except OSError as exc:
-        raise ConfigError(
-            f"cannot write {path} ({exc.strerror or exc}): choose another --out"
+        raise InvalidOption(
+            "out_dir", str(path.parent), f"cannot be written ({exc.strerror or exc})"
         ) from None

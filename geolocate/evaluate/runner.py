@@ -8,22 +8,25 @@ is recorded with its reason and counts as a miss; the run goes on.
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, text
 
+from geolocate.catalogue import images
 from geolocate.database import make_engine, parse_url
-from geolocate.errors import GeolocateError, RejectedItem
+from geolocate.errors import GeolocateError, InvalidOption, RejectedItem
 from geolocate.evaluate import ablation
 from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
 from geolocate.evaluate.truth import QueryCase
 from geolocate.parallel import Pool
+from geolocate.progress import Event, Progress, silent
 from geolocate.query import prior as priors
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
+from geolocate.workspace import Workspace
+
+TASK = "localizing queries"
 
 MAX_DRAWN_PAIRS = 200
 
@@ -45,6 +48,17 @@ class EvalOptions:
     def prior_label(self) -> str:
         return "none" if self.prior_radius_m is None else f"truth:{self.prior_radius_m:g}"
 
+    def validate(self) -> None:
+        if not (self.within_m > 0 and math.isfinite(self.within_m)):
+            raise InvalidOption("within_m", self.within_m, "must be a positive number of metres")
+        if not self.ks or min(self.ks) < 1:
+            raise InvalidOption("ks", ",".join(map(str, self.ks)), "must be positive integers")
+        radius = self.prior_radius_m
+        if radius is not None and not (radius > 0 and math.isfinite(radius)):
+            raise InvalidOption("prior_radius_m", radius, "must be a positive number of metres")
+        if self.workers < 1:
+            raise InvalidOption("workers", self.workers, "must be at least 1")
+
 
 @dataclass
 class Evaluation:
@@ -64,52 +78,39 @@ def simulated_prior(case: QueryCase, radius_m: float, seed: int, ordinal: int) -
     distance = radius_m * math.sqrt(rng.random())  # uniform over the disc, not the radius
     azimuth = rng.uniform(0.0, 360.0)
     lon, lat, _ = WGS84.fwd(case.lon, case.lat, azimuth, distance)
-    return priors.circle(f"{lat:.7f},{lon:.7f},{radius_m:g}")
+    # Rounded as stored and shown (0.1 mm), so a run is reproduced from its stored priors.
+    return priors.circle_at(round(lat, 7), round(lon, 7), radius_m)
 
 
 def evaluate(
-    engine: Engine,
-    data_dir: Path,
-    collection: str,
-    cases: list[QueryCase],
-    options: EvalOptions,
-    advance: Callable[[Outcome], None] | None = None,
-    on_start: Callable[[int], None] | None = None,
+    ws: Workspace, cases: list[QueryCase], options: EvalOptions, progress: Progress = silent
 ) -> Evaluation:
-    """Localize each case; ``on_start(n)`` once the collection is known to be ready."""
+    """Localize each case; the progress bar starts once the collection is known to be ready."""
+    options.validate()
     top = max(options.ks)
-    query_options = QueryOptions(
-        top=top,
-        match=options.query.match,
-        pool=options.query.pool,
-        memory_budget=options.query.memory_budget,
-    )
-    localizer = Localizer(engine, data_dir, collection, query_options, options.cell_set_id)
+    query_options = replace(options.query, top=top)
+    localizer = Localizer(ws, query_options, options.cell_set_id)
     set_id = int(localizer.cell_set_id)
-    match_ids = _match_ids(engine, localizer.collection.id, cases)
-    if on_start is not None:
-        on_start(len(cases))
+    match_ids = _match_ids(ws, localizer.collection.id, cases)
+    progress(Event(TASK, total=len(cases)))
     done: dict[int, tuple[Outcome, dict[str, list[Hit]] | None]] = {}
     started = time.perf_counter()
     if options.workers <= 1:
         try:
             for ordinal, case in enumerate(cases):
                 done[ordinal] = _one(localizer, ordinal, case, options, match_ids.get(ordinal))
-                if advance is not None:
-                    advance(done[ordinal][0])
+                progress(Event(TASK, advance=1))
         finally:
             localizer.close()
     else:
         localizer.close()
-        url = engine.url.render_as_string(hide_password=False)
         tasks = [(i, c, match_ids.get(i)) for i, c in enumerate(cases)]
         with Pool(options.workers) as pool:
             for ordinal, result in pool.map(
-                _task, tasks, url, data_dir, collection, query_options, options, set_id
+                _task, tasks, ws.url, ws.data_dir, ws.collection, query_options, options, set_id
             ):
                 done[ordinal] = result
-                if advance is not None:
-                    advance(result[0])
+                progress(Event(TASK, advance=1))
     wall = time.perf_counter() - started
     outcomes = [done[i][0] for i in range(len(cases))]
     summary = summarize(
@@ -175,23 +176,16 @@ def _task(
     ordinal, case, ids = task
     key = (url, collection, set_id)
     if key not in _worker_localizers:
-        engine = make_engine(parse_url(url))
-        _worker_localizers[key] = Localizer(engine, data_dir, collection, query_options, set_id)
+        ws = Workspace(make_engine(parse_url(url)), data_dir, collection)
+        _worker_localizers[key] = Localizer(ws, query_options, set_id)
     return ordinal, _one(_worker_localizers[key], ordinal, case, options, ids)
 
 
-def _match_ids(engine: Engine, collection_id: int, cases: list[QueryCase]) -> dict[int, set[int]]:
+def _match_ids(ws: Workspace, collection_id: int, cases: list[QueryCase]) -> dict[int, set[int]]:
     """ordinal -> ids of the query's true matches in the catalogue (known matches only)."""
     paths = sorted({p for c in cases if c.matches for p in c.matches})
-    with engine.connect() as conn:
-        rows = conn.execute(
-            text(
-                "SELECT source_path, id FROM images "
-                "WHERE collection_id = :c AND source_path = ANY(:p)"
-            ),
-            {"c": collection_id, "p": paths},
-        ).all()
-    by_path = {r.source_path: int(r.id) for r in rows}
+    with ws.engine.connect() as conn:
+        by_path = images.ids_by_path(conn, collection_id, paths)
     return {
         i: {by_path[p] for p in c.matches if p in by_path}
         for i, c in enumerate(cases)

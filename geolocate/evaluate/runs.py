@@ -1,8 +1,6 @@
-"""Evaluation runs in the catalogue (``evaluation_runs``, ``evaluation_queries``) and on disk.
-
-A run is stored whole in one transaction: its parameters, the code version, the summary
-and one row per query. The per-query CSV and ``summary.json`` go to the run's folder.
-"""
+"""Evaluation runs: stored whole in the catalogue (one transaction: parameters, the code
+version, the summary, one row per query; :mod:`geolocate.catalogue.runs`) and on disk (the
+per-query CSV and ``summary.json`` in the run's folder)."""
 
 import csv
 import json
@@ -12,10 +10,9 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Connection, text
-
 import geolocate
-from geolocate.errors import ConfigError
+from geolocate.catalogue import runs as catalogue_runs
+from geolocate.catalogue.sql import DB
 from geolocate.evaluate.ablation import STAGES
 from geolocate.evaluate.metrics import Outcome, Summary
 
@@ -81,127 +78,71 @@ def code_version() -> str:
 
 
 def store(
-    conn: Connection,
+    conn: DB,
     collection_id: int,
     label: str | None,
     params: dict[str, Any],
     summary: Summary,
     outcomes: list[Outcome],
-    out_dir: Path | None,
 ) -> int:
     """Insert the run and its queries (in the caller's transaction); the run's id."""
-    run_id = int(
-        conn.execute(
-            text(
-                "INSERT INTO evaluation_runs (collection_id, label, params, code_version, "
-                "summary, n_queries, out_dir) VALUES (:c, :label, CAST(:params AS jsonb), :v, "
-                "CAST(:summary AS jsonb), :n, :out) RETURNING id"
-            ),
-            {
-                "c": collection_id,
-                "label": label,
-                "params": json.dumps(params),
-                "v": code_version(),
-                "summary": json.dumps(summary.as_dict()),
-                "n": len(outcomes),
-                "out": str(out_dir) if out_dir else None,
-            },
-        ).scalar_one()
-    )
-    if outcomes:
-        conn.execute(
-            text(
-                "INSERT INTO evaluation_queries (run_id, ordinal, photo, truth_lat, truth_lon, "
-                "prior, est_lat, est_lon, error_m, confidence, known, seconds, n_cells, "
-                "results, top_match, matches_known, error) VALUES (:run, :ordinal, :photo, "
-                ":truth_lat, :truth_lon, :prior, :est_lat, :est_lon, :error_m, :confidence, "
-                ":known, :seconds, :n_cells, CAST(:results AS jsonb), "
-                "CAST(:top_match AS jsonb), :matches_known, :error)"
-            ),
-            [
-                {
-                    **{k: v for k, v in o.as_dict().items() if k not in ("results", "top_match")},
-                    "run": run_id,
-                    "ordinal": i,
-                    "results": json.dumps(o.as_dict()["results"]),
-                    "top_match": json.dumps(o.top_match) if o.top_match is not None else None,
-                }
-                for i, o in enumerate(outcomes)
-            ],
-        )
-    return run_id
-
-
-def set_out_dir(conn: Connection, run_id: int, out_dir: Path) -> None:
-    conn.execute(
-        text("UPDATE evaluation_runs SET out_dir = :o WHERE id = :r"),
-        {"o": str(out_dir), "r": run_id},
+    return catalogue_runs.store(
+        conn,
+        collection_id,
+        label,
+        params,
+        code_version(),
+        summary.as_dict(),
+        [o.as_dict() for o in outcomes],
     )
 
 
-def list_runs(conn: Connection, collection: str | None = None) -> list[StoredRun]:
+def set_out_dir(conn: DB, run_id: int, out_dir: Path) -> None:
+    catalogue_runs.set_out_dir(conn, run_id, out_dir)
+
+
+def list_runs(conn: DB, collection: str | None = None) -> list[StoredRun]:
     """Every stored run (newest last), without their per-query rows."""
-    return _runs(conn, collection=collection, with_queries=False)
+    return [_stored(r) for r in catalogue_runs.list_runs(conn, collection)]
 
 
-def load(conn: Connection, run_id: int) -> StoredRun:
-    found = _runs(conn, run_id=run_id, with_queries=True)
-    if not found:
-        raise ConfigError(
-            f"no evaluation run {run_id}: `geolocate evaluate --list` shows the stored runs"
-        )
-    return found[0]
+def load(conn: DB, run_id: int) -> StoredRun:
+    return _stored(catalogue_runs.load(conn, run_id))
 
 
-def _runs(
-    conn: Connection,
-    *,
-    run_id: int | None = None,
-    collection: str | None = None,
-    with_queries: bool,
-) -> list[StoredRun]:
-    rows = conn.execute(
-        text(
-            "SELECT r.id, c.name, r.label, r.params, r.code_version, r.summary, r.n_queries, "
-            "r.out_dir, r.created_at FROM evaluation_runs r "
-            "JOIN collections c ON c.id = r.collection_id "
-            "WHERE (CAST(:r AS int) IS NULL OR r.id = :r) "
-            "AND (CAST(:name AS text) IS NULL OR c.name = :name) ORDER BY r.id"
-        ),
-        {"r": run_id, "name": collection},
-    ).all()
-    runs = []
-    for row in rows:
-        outcomes: list[Outcome] = []
-        if with_queries:
-            queries = conn.execute(
-                text(
-                    "SELECT photo, truth_lat, truth_lon, prior, results, est_lat, est_lon, "
-                    "error_m, confidence, known, seconds, n_cells, matches_known, error, "
-                    "top_match FROM evaluation_queries WHERE run_id = :r ORDER BY ordinal"
-                ),
-                {"r": row.id},
-            ).mappings()
-            outcomes = [Outcome.from_dict(dict(q)) for q in queries]
-        summary = Summary.from_dict(dict(row.summary))
-        if "ablation" in summary.extra:  # jsonb keeps keys in its own order, not the stages'
-            stored = summary.extra["ablation"]
-            summary.extra["ablation"] = {s: stored[s] for s in STAGES if s in stored}
-        runs.append(
-            StoredRun(
-                id=int(row.id),
-                collection=row.name,
-                label=row.label,
-                params=dict(row.params),
-                code_version=row.code_version,
-                summary=summary,
-                n_queries=int(row.n_queries),
-                out_dir=row.out_dir,
-                created_at=row.created_at,
-                outcomes=outcomes,
-            )
-        )
-    return runs
+def find_reusable(
+    conn: DB, collection: str, label: str | None, params: dict[str, Any]
+) -> StoredRun | None:
+    """The newest stored run of ``collection`` with this label and these parameters, made by
+    this clean code version; never from edited code (a ``.dirty`` version), whose numbers
+    may be out of date."""
+    version = code_version()
+    if version.endswith(".dirty"):
+        return None
+    wanted = json.loads(json.dumps(params))  # as jsonb gives it back: tuples become lists
+    for run in reversed(catalogue_runs.list_runs(conn, collection)):
+        if run.label == label and run.code_version == version and run.params == wanted:
+            return load(conn, run.id)
+    return None
+
+
+def _stored(row: catalogue_runs.RunRow) -> StoredRun:
+    summary = Summary.from_dict(row.summary)
+    if "ablation" in summary.extra:  # jsonb keeps keys in its own order, not the stages'
+        stored = summary.extra["ablation"]
+        summary.extra["ablation"] = {s: stored[s] for s in STAGES if s in stored}
+    return StoredRun(
+        id=row.id,
+        collection=row.collection,
+        label=row.label,
+        params=row.params,
+        code_version=row.code_version,
+        summary=summary,
+        n_queries=row.n_queries,
+        out_dir=row.out_dir,
+        created_at=row.created_at,
+        outcomes=[Outcome.from_dict(q) for q in row.queries],
+    )
 
 
 def write_csv(outcomes: list[Outcome], within_m: float, path: Path) -> Path:

@@ -1,6 +1,11 @@
 """Summaries as rows of (measure, value) text, shared by the CLI, the demo and the report."""
 
+from typing import TYPE_CHECKING
+
 from geolocate.evaluate.metrics import Summary
+
+if TYPE_CHECKING:
+    from geolocate.evaluate.schemes import SchemesReport
 
 
 def pct(value: float | None) -> str:
@@ -9,6 +14,13 @@ def pct(value: float | None) -> str:
 
 def _num(value: float | None, unit: str, digits: int = 1) -> str:
     return "-" if value is None else f"{value:.{digits}f}{unit}"
+
+
+def side_by_side(summaries: list[Summary]) -> list[tuple[str, list[str]]]:
+    """(measure, one value per summary) for runs shown in columns; '-' where one lacks it."""
+    per_run = [dict(summary_rows(s)) for s in summaries]
+    measures = dict.fromkeys(m for one in per_run for m in one)
+    return [(m, [one.get(m, "-") for one in per_run]) for m in measures]
 
 
 def summary_rows(s: Summary) -> list[tuple[str, str]]:
@@ -42,3 +54,37 @@ def ablation_rows(
         row.append(pct(precision.get(str(ks[0]))) if precision else "-")
         out.append(row)
     return out
+
+
+def comparison_rows(report: "SchemesReport") -> list[tuple[str, list[str]]]:
+    """(measure, one value per scheme): the cell sets, then the summary rows."""
+    runs = report.runs
+    st = [r.set.stats for r in runs]
+    rows: list[tuple[str, list[str]]] = [
+        ("run", [str(r.job.run_id) for r in runs]),
+        ("cell set", [f"{s['cell_set_id']} ({s['purpose']})" for s in st]),
+        ("cells", [f"{s['n_cells']:,}" for s in st]),
+        (
+            "radius range",
+            [
+                f"{s['min_radius_m']:,.0f} m"
+                if round(s["min_radius_m"]) == round(s["max_radius_m"])
+                else f"{s['min_radius_m']:,.0f} .. {s['max_radius_m']:,.0f} m"
+                for s in st
+            ],
+        ),
+        ("total indexed features", [f"{s['indexed_features']:,}" for s in st]),
+        ("index bytes", [_bytes(s["index_bytes"]) for s in st]),
+        (
+            "features per image (overlap)",
+            [
+                "-" if s["features_per_image"] is None else f"{s['features_per_image']:.2f}"
+                for s in st
+            ],
+        ),
+    ]
+    return rows + side_by_side([r.job.evaluation.summary for r in runs])
+
+
+def _bytes(n: int) -> str:
+    return f"{n / 2**20:,.1f} MiB" if n >= 2**20 else f"{n / 2**10:,.1f} KiB"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from PIL import Image
 
-from geolocate.errors import ConfigError, RejectedItem
+from geolocate.errors import ConfigError, InvalidOption, RejectedItem
 from geolocate.ingest.exif import check_position, gps_position
 from geolocate.ingest.sources import IMAGE_SUFFIXES, manifest_number
 
@@ -37,8 +37,8 @@ def load_queries(source: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
         return _from_csv(source)
     if source.is_dir():
         return _from_folder(source)
-    raise ConfigError(
-        f"--queries {source}: not a folder of geotagged photos or a CSV with path,lat,lon"
+    raise InvalidOption(
+        "queries", str(source), "is not a folder of geotagged photos or a CSV with path,lat,lon"
     )
 
 

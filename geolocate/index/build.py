@@ -12,13 +12,15 @@ import json
 import shutil
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from sqlalchemy import Connection, Engine, text
 
+from geolocate.catalogue import cellsets, collections, locks
+from geolocate.catalogue.locks import Lock
 from geolocate.database import make_engine, parse_url
-from geolocate.errors import ConfigError, NotReady
+from geolocate.errors import InvalidOption, NotReady
 from geolocate.index.flann import (
     BACKEND,
     CorruptIndex,
@@ -29,9 +31,20 @@ from geolocate.index.flann import (
 )
 from geolocate.index.flann import verify as verify_files
 from geolocate.index.gather import gather
-from geolocate.parallel import Pool
+from geolocate.parallel import Pool, workers_or_all
+from geolocate.progress import Event, Progress, silent
+from geolocate.workspace import Workspace
 
-BUILD_LOCK_CLASS = 0x696478  # 'idx': pg_try_advisory_lock(class, cell id)
+
+@dataclass(frozen=True)
+class IndexOptions:
+    """Which cells to (re)build, and how."""
+
+    which: str | tuple[int, ...] = "stale"  # 'stale', 'all', or cell ids
+    params: IndexParams = field(default_factory=IndexParams)
+    workers: int = 1  # cells built at once (0: all cores)
+    cell_set_id: int | None = None  # None: the current set
+    verify: bool = True  # also check indexes that look in order against their manifest
 
 
 @dataclass(frozen=True)
@@ -54,33 +67,6 @@ class BuildResult:
 
 def index_folder(data_dir: Path, collection_id: int) -> Path:
     return data_dir / "indexes" / f"collection-{collection_id}"
-
-
-def set_cells(
-    conn: Connection, collection_id: int, cell_set_id: int | None
-) -> list[tuple[int, int]]:
-    """(cell id, feature count) of a cell set of the collection (None: the current one).
-
-    Cells are immutable and shared between sets, and an index belongs to its cell, so the
-    index built for a cell serves every set that lists it.
-    """
-    rows = conn.execute(
-        text(
-            "SELECT c.id AS cell_id, c.n_features FROM cell_set_cells sc "
-            "JOIN cell_sets s ON s.id = sc.set_id JOIN cells c ON c.id = sc.cell_id "
-            "WHERE s.collection_id = :c "
-            "AND s.id = coalesce(CAST(:s AS int), current_cell_set(:c)) ORDER BY c.id"
-        ),
-        {"c": collection_id, "s": cell_set_id},
-    )
-    return [(int(r.cell_id), int(r.n_features)) for r in rows]
-
-
-def members(conn: Connection, cell_id: int) -> list[int]:
-    ids = conn.execute(
-        text("SELECT image_ids FROM cell_member_lists WHERE cell_id = :c"), {"c": cell_id}
-    ).scalar_one_or_none()
-    return sorted(ids or [])
 
 
 def members_sha256(image_ids: Iterable[int]) -> str:
@@ -113,42 +99,38 @@ def stale_reason(
         return "parameters changed"
     if not (data_dir / row.path).is_dir():
         return "index folder missing"
-    if row.members_sha256 != members_sha256(members(conn, cell_id)):
+    if row.members_sha256 != members_sha256(cellsets.members(conn, cell_id)):
         return "cell members changed"
     return None
 
 
-def plan(
-    engine: Engine,
-    data_dir: Path,
-    collection_id: int,
-    which: str | list[int],
-    params: IndexParams,
-    verify: bool = True,
-    cell_set_id: int | None = None,
-) -> list[tuple[int, str]]:
-    """The cells to build with the reason: 'stale', 'all', or explicit cell ids.
+def plan(ws: Workspace, options: IndexOptions) -> list[tuple[int, str]]:
+    """The cells to build with the reason: the stale ones, all, or the ids asked for.
 
-    Plans the cells of ``cell_set_id`` (a set of this collection; None: the current set).
-    With ``verify``, an index that looks in order is also checked against its manifest
-    (sizes and sha256): a damaged one is rebuilt.
+    Plans the cells of ``options.cell_set_id`` (a set of the collection; None: the current
+    set). With ``verify``, an index that looks in order is also checked against its
+    manifest (sizes and sha256): a damaged one is rebuilt.
     """
-    with engine.connect() as conn:
-        cells = set_cells(conn, collection_id, cell_set_id)
+    which, params = options.which, options.params
+    with ws.engine.connect() as conn:
+        col = collections.require(conn, ws.collection)
+        cell_set = cellsets.get(conn, col, options.cell_set_id)
+        cells = cellsets.cells(conn, cell_set.id)
         if not cells:
-            if cell_set_id is not None:
-                raise NotReady(f"cell set {cell_set_id} has no cells in this collection")
-            raise NotReady("the collection has no cells yet: run `geolocate cells build` first")
+            raise NotReady(f"cell set {cell_set.id} of {col.name!r} has no cells")
         known = {cell for cell, _ in cells}
-        if isinstance(which, list):
+        if not isinstance(which, str):
             unknown = sorted(set(which) - known)
             if unknown:
-                raise ConfigError(
-                    f"cell(s) {', '.join(map(str, unknown))} are not in the "
-                    + ("current cell set " if cell_set_id is None else f"cell set {cell_set_id} ")
-                    + "(see `geolocate cells stats` or SELECT cell_id FROM cell_stats)"
+                raise InvalidOption(
+                    "cells",
+                    ",".join(map(str, unknown)),
+                    f"are not in cell set {cell_set.id} of {col.name!r} "
+                    "(SELECT cell_id FROM cell_stats lists the current cells)",
                 )
             return [(c, "asked for") for c in which]
+        if which not in ("stale", "all"):
+            raise InvalidOption("cells", which, "must be stale, all, or cell ids like 3,7,12")
         rows = index_rows(conn, sorted(known))
         todo = []
         for cell, n_features in cells:
@@ -157,15 +139,29 @@ def plan(
             if which == "all":
                 todo.append((cell, "asked for"))
                 continue
-            reason = stale_reason(conn, data_dir, cell, rows.get(cell), params)
-            if reason is None and verify:
+            reason = stale_reason(conn, ws.data_dir, cell, rows.get(cell), params)
+            if reason is None and options.verify:
                 try:
-                    verify_files(data_dir / rows[cell].path, rows[cell].manifest)
+                    verify_files(ws.data_dir / rows[cell].path, rows[cell].manifest)
                 except CorruptIndex as exc:
                     reason = f"damaged ({exc})"
             if reason is not None:
                 todo.append((cell, reason))
         return todo
+
+
+def build_indexes(
+    ws: Workspace, options: IndexOptions, progress: Progress = silent
+) -> list[BuildResult]:
+    """The index stage: (re)build what :func:`plan` finds, ``options.workers`` at a time."""
+    todo = plan(ws, options)
+    col = ws.require()
+    progress(Event("building indexes", total=len(todo)))
+    results = []
+    for result in build_many(ws, col.id, todo, options.params, workers_or_all(options.workers)):
+        results.append(result)
+        progress(Event("building indexes", advance=1))
+    return results
 
 
 def build_cell(
@@ -177,19 +173,14 @@ def build_cell(
     try:
         with engine.connect() as lock_conn:
             lock = lock_conn.execution_options(isolation_level="AUTOCOMMIT")
-            got = lock.execute(
-                text("SELECT pg_try_advisory_lock(:k, :c)"), {"k": BUILD_LOCK_CLASS, "c": cell_id}
-            ).scalar_one()
-            if not got:
+            if not locks.try_lock(lock, Lock.INDEX, cell_id):
                 return BuildResult(cell_id, "skipped-busy", "another process is building it")
             try:
                 return _build_locked(
                     engine, data_dir, collection_id, cell_id, reason, params, started
                 )
             finally:
-                lock.execute(
-                    text("SELECT pg_advisory_unlock(:k, :c)"), {"k": BUILD_LOCK_CLASS, "c": cell_id}
-                )
+                locks.unlock(lock, Lock.INDEX, cell_id)
     finally:
         engine.dispose()
 
@@ -204,7 +195,7 @@ def _build_locked(
     started: float,
 ) -> BuildResult:
     with engine.connect() as conn:
-        image_ids = members(conn, cell_id)
+        image_ids = cellsets.members(conn, cell_id)
         desc, rows = gather(conn, data_dir, image_ids)
     if len(desc) == 0:
         return BuildResult(cell_id, "empty", "no features in the cell")
@@ -241,16 +232,14 @@ def _build_locked(
 
 
 def build_many(
-    engine: Engine,
-    data_dir: Path,
+    ws: Workspace,
     collection_id: int,
     todo: list[tuple[int, str]],
     params: IndexParams,
     workers: int,
 ) -> Iterator[BuildResult]:
-    url = engine.url.render_as_string(hide_password=False)
     with Pool(workers) as pool:
-        yield from pool.map(_build_task, todo, url, data_dir, collection_id, params)
+        yield from pool.map(_build_task, todo, ws.url, ws.data_dir, collection_id, params)
 
 
 def _build_task(

@@ -62,10 +62,6 @@ class Manifest:
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, indent=1)
 
-    @classmethod
-    def from_json(cls, text: str) -> "Manifest":
-        return cls(**json.loads(text))
-
 
 def library_versions() -> dict[str, str]:
     return {"pyflann-py3": version("pyflann-py3"), "numpy": np.__version__}

@@ -1,11 +1,12 @@
-"""The catalogue side of ingest: collections, image rows, failures — all idempotent SQL.
+"""The catalogue side of ingest: image rows, shards, failures — all idempotent SQL.
+
+(The collection itself — lookup, creation, feature parameters — is asked through
+:mod:`geolocate.catalogue.collections`, like every stage does.)
 
 Rows go through a temporary staging table (COPY) and an INSERT … ON CONFLICT DO NOTHING,
 so loading the same photos twice, or from two processes at once, stores each image once.
 """
 
-import json
-import statistics
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -13,101 +14,39 @@ from typing import Any
 import psycopg
 from sqlalchemy import Connection, text
 
-from geolocate.errors import ConfigError, RejectedItem
+from geolocate.errors import RejectedItem
 from geolocate.features.store import WrittenShard
 from geolocate.ingest.sources import Item
 from geolocate.ingest.worker import Scanned
 
 
-@dataclass(frozen=True)
-class Collection:
-    id: int
-    name: str
-    srid: int
-    created: bool = False
-
-
-def find_collection(conn: Connection, name: str) -> Collection | None:
-    row = conn.execute(
-        text("SELECT id, name, srid FROM collections WHERE name = :n"), {"n": name}
-    ).first()
-    return Collection(row.id, row.name, row.srid) if row else None
-
-
-def require_collection(conn: Connection, name: str) -> Collection:
-    found = find_collection(conn, name)
-    if found is None:
-        names = conn.execute(text("SELECT name FROM collections ORDER BY name")).scalars().all()
-        known = ", ".join(names) if names else "none yet: ingest one first"
-        raise ConfigError(f"no collection named {name!r} (collections: {known})")
-    return found
-
-
-def get_or_create_collection(
-    conn: Connection, name: str, srid: int | None, lonlats: Sequence[tuple[float, float]]
-) -> Collection:
-    """The named collection; created with ``srid`` or the UTM zone of the median position."""
-    found = find_collection(conn, name)
-    if found is not None:
-        if srid is not None and srid != found.srid:
-            raise ConfigError(
-                f"collection {name!r} already uses SRID {found.srid}, not {srid}: "
-                "drop --srid or choose another collection name"
-            )
-        return found
-    if srid is None:
-        if not lonlats:
-            raise ConfigError(f"no positioned photo to choose collection {name!r}'s SRID from")
-        lon = statistics.median(p[0] for p in lonlats)
-        lat = statistics.median(p[1] for p in lonlats)
-        srid = conn.execute(
-            text("SELECT utm_srid(ST_SetSRID(ST_MakePoint(:x, :y), 4326))"), {"x": lon, "y": lat}
-        ).scalar_one()
-    try:
-        with conn.begin_nested():
-            created = conn.execute(
-                text(
-                    "INSERT INTO collections (name, srid) VALUES (:n, :s) "
-                    "ON CONFLICT (name) DO NOTHING RETURNING id"
-                ),
-                {"n": name, "s": srid},
-            ).scalar_one_or_none()
-    except Exception as exc:  # the SRID trigger rejects non-metric systems
-        if "SRID" in str(exc):
-            raise ConfigError(
-                f"--srid {srid} is not a metric projected SRID (e.g. a UTM zone like 32633)"
-            ) from None
-        raise
-    if created is None:  # another process created it first
-        found = find_collection(conn, name)
-        assert found is not None
-        return found
-    return Collection(created, name, int(srid), created=True)
-
-
-def claim_feature_params(conn: Connection, collection: Collection, params: dict[str, int]) -> None:
-    """Record the collection's SIFT settings on first extraction; refuse different ones later.
-
-    Mixed settings would make descriptors incomparable in one index, and queries must be
-    extracted the same way as the database.
-    """
-    conn.execute(
+def stored_paths(conn: Connection, collection_id: int, paths: list[str]) -> set[str]:
+    """Those of ``paths`` stored in the collection with their features."""
+    rows = conn.execute(
         text(
-            "UPDATE collections SET feature_params = CAST(:p AS jsonb) "
-            "WHERE id = :c AND feature_params IS NULL"
+            "SELECT source_path FROM images WHERE collection_id = :c "
+            "AND n_features IS NOT NULL AND source_path = ANY(:p)"
         ),
-        {"c": collection.id, "p": json.dumps(params)},
+        {"c": collection_id, "p": paths},
     )
-    stored = conn.execute(
-        text("SELECT feature_params FROM collections WHERE id = :c"), {"c": collection.id}
-    ).scalar_one()
-    if stored != params:
-        given = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in params.items())
-        have = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in stored.items())
-        raise ConfigError(
-            f"collection {collection.name!r} holds features made with {have}, not {given}: "
-            "use the same settings or another collection"
-        )
+    return set(rows.scalars())
+
+
+def failed_paths(conn: Connection, collection_id: int, paths: list[str]) -> set[str]:
+    """Those of ``paths`` whose ingest failure is stored."""
+    rows = conn.execute(
+        text("SELECT path FROM ingest_failures WHERE collection_id = :c AND path = ANY(:p)"),
+        {"c": collection_id, "p": paths},
+    )
+    return set(rows.scalars())
+
+
+def shard_paths(conn: Connection, collection_id: int) -> list[str]:
+    """Every feature shard file the collection's rows point to (relative paths)."""
+    rows = conn.execute(
+        text("SELECT path FROM feature_shards WHERE collection_id = :c"), {"c": collection_id}
+    )
+    return list(rows.scalars())
 
 
 def existing_hashes(

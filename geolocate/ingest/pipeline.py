@@ -18,12 +18,11 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
-from rich.progress import (
-    Progress,
-    TaskID,
-)
-from sqlalchemy import Connection, Engine, text
+from sqlalchemy import Connection, Engine
 
+from geolocate.catalogue import collections, locks
+from geolocate.catalogue.collections import Collection
+from geolocate.catalogue.locks import Lock
 from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
@@ -38,7 +37,9 @@ from geolocate.ingest.worker import (
     extract_item,
     scan_item,
 )
-from geolocate.parallel import Pool, progress_bar
+from geolocate.parallel import Pool, workers_or_all
+from geolocate.progress import Event, Progress, silent
+from geolocate.workspace import Workspace
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -46,12 +47,10 @@ R = TypeVar("R")
 EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
 EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
 POSITIONS_CHUNK = 100_000  # manifest rows per staging COPY and transaction
-ADVISORY_LOCK_CLASS = 0x67656F  # 'geo': first key of pg_advisory_lock(class, collection)
 
 
 @dataclass(frozen=True)
 class IngestOptions:
-    collection: str
     srid: int | None = None
     positions_only: bool = False
     workers: int = 0  # 0: all cores
@@ -61,7 +60,7 @@ class IngestOptions:
     batch_size: int = 64
     allow_outside: bool = False
     role: str | None = None  # manifests: only rows whose role column has this value
-    progress: bool = True
+    retry_failed: bool = True  # photos whose failure is stored are tried again
 
 
 @dataclass
@@ -72,6 +71,7 @@ class IngestSummary:
     duplicates: list[tuple[str, str]] = field(default_factory=list)
     failures: list[tuple[str, RejectedItem]] = field(default_factory=list)
     features: int = 0
+    failed_before: int = 0  # photos skipped because they failed before (retry_failed off)
 
     @property
     def failed_by_reason(self) -> dict[str, int]:
@@ -93,48 +93,53 @@ class IngestSummary:
                 {"path": p, "reason": e.reason, "detail": str(e)} for p, e in self.failures
             ],
             "features": self.features,
+            "failed_before": self.failed_before,
         }
 
 
 def ingest(
-    engine: Engine, data_dir: Path, sources: list[Path], options: IngestOptions
+    ws: Workspace, sources: list[Path], options: IngestOptions, progress: Progress = silent
 ) -> IngestSummary:
-    """Ingest photos from folders and manifests into ``options.collection``."""
+    """Ingest photos from folders and manifests into the workspace's collection."""
     entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
-    return _run(engine, data_dir, entries, count_entries(sources), options)
+    return _run(ws, entries, count_entries(sources), options, progress)
 
 
-def extract_pending(engine: Engine, data_dir: Path, options: IngestOptions) -> IngestSummary:
+def extract_pending(
+    ws: Workspace, options: IngestOptions, progress: Progress = silent
+) -> IngestSummary:
     """Extract features for every image of the collection registered without them."""
-    with engine.connect() as conn:
-        col = catalogue.require_collection(conn, options.collection)
+    with ws.engine.connect() as conn:
+        col = collections.require(conn, ws.collection)
         items = catalogue.pending_items(conn, col.id)
-    return _run(engine, data_dir, items, len(items), options)
+    return _run(ws, items, len(items), options, progress)
 
 
 def _run(
-    engine: Engine,
-    data_dir: Path,
+    ws: Workspace,
     entries: Iterable[Item | BadRow],
     total: int,
     options: IngestOptions,
+    progress: Progress,
 ) -> IngestSummary:
     """Stream the entries in chunks: scan, create the collection on first sight, store."""
-    summary = IngestSummary(options.collection)
-    workers = options.workers or os.cpu_count() or 1
+    engine, data_dir = ws.engine, ws.data_dir
+    summary = IngestSummary(ws.collection)
+    task = "registering" if options.positions_only else "ingesting"
     chunk_size = POSITIONS_CHUNK if options.positions_only else EXTRACT_CHUNK
-    col: catalogue.Collection | None = None
+    col = ws.find()
     # Positions only: the catalogue stores chunk k while this thread parses chunk k+1.
     registering: Future[None] | None = None
+    progress(Event(task, total=total))
+
+    def advance(n: int) -> None:
+        progress(Event(task, advance=n))
+
     with (
-        Pool(workers) as pool,
-        progress_bar(options.progress) as progress,
+        Pool(workers_or_all(options.workers)) as pool,
         _ShardWriter(engine, data_dir) as writer,
         ThreadPoolExecutor(1) as background,
     ):
-        task = progress.add_task(
-            "registering" if options.positions_only else "ingesting", total=total
-        )
         for chunk in _chunks(entries, chunk_size):
             failures: list[tuple[str, RejectedItem]] = []
             items = []
@@ -143,6 +148,8 @@ def _run(
                     failures.append((entry.path, entry.error))
                 else:
                     items.append(entry)
+            if col is not None and not options.positions_only:
+                items = _not_done(engine, col, items, options, summary)
             scanned = []
             # Positions only: mostly a stat per row, cheaper inline than through a pool.
             results = (
@@ -155,12 +162,12 @@ def _run(
                     failures.append((result.path, result.error))
                 else:
                     scanned.append(result)
-            progress.advance(task, len(chunk) - len(scanned))
+            advance(len(chunk) - len(scanned))
             if col is None and scanned:
                 with engine.begin() as conn:
-                    col = catalogue.get_or_create_collection(
+                    col, _ = collections.get_or_create(
                         conn,
-                        options.collection,
+                        ws.collection,
                         options.srid,
                         [(s.position.lon, s.position.lat) for s in scanned],
                     )
@@ -170,12 +177,12 @@ def _run(
                         registering.result()
                     registering = background.submit(_register, engine, col.id, scanned, summary)
                     registering.add_done_callback(
-                        functools.partial(_advance_when_done, progress, task, len(scanned))
+                        functools.partial(_advance_when_done, advance, len(scanned))
                     )
                 else:
                     if not writer.opened:
                         with engine.begin() as conn:
-                            catalogue.claim_feature_params(
+                            col = collections.claim_feature_params(
                                 conn,
                                 col,
                                 {
@@ -192,31 +199,52 @@ def _run(
                         options,
                         summary,
                         pool,
-                        lambda n: progress.advance(task, n),
+                        advance,
                         failures,
                     )
             summary.failures += failures
-            _store_failures(engine, col, options.collection, failures)
+            _store_failures(engine, col, ws.collection, failures)
         if registering is not None:
             registering.result()
     return summary
 
 
-def _advance_when_done(progress: Progress, task: TaskID, n: int, _: Future[None]) -> None:
-    progress.advance(task, n)
+def _not_done(
+    engine: Engine,
+    col: Collection,
+    items: list[Item],
+    options: IngestOptions,
+    summary: IngestSummary,
+) -> list[Item]:
+    """The items still to ingest: a path stored with features is present (unchanged photos
+    cost no hash on a re-run); one whose failure is stored is skipped unless retried."""
+    with engine.connect() as conn:
+        done = catalogue.stored_paths(conn, col.id, [i.path for i in items])
+        failed = (
+            set()
+            if options.retry_failed
+            else catalogue.failed_paths(conn, col.id, [i.path for i in items])
+        )
+    summary.present += sum(1 for i in items if i.path in done)
+    summary.failed_before += sum(1 for i in items if i.path in failed and i.path not in done)
+    return [i for i in items if i.path not in done and i.path not in failed]
+
+
+def _advance_when_done(advance: Callable[[int], None], n: int, _: Future[None]) -> None:
+    advance(n)
 
 
 def _store_failures(
     engine: Engine,
-    col: "catalogue.Collection | None",
+    col: Collection | None,
     name: str,
     failures: list[tuple[str, RejectedItem]],
 ) -> None:
-    """Keep failures in the catalogue, where `ingest --report` finds them."""
+    """Keep failures in the catalogue, where the failure report finds them."""
     if not failures:
         return
     with engine.begin() as conn:
-        found = col or catalogue.find_collection(conn, name)
+        found = col or collections.find(conn, name)
         if found is not None:  # a collection whose every photo failed is never created
             catalogue.record_failures(conn, found.id, failures)
 
@@ -321,7 +349,7 @@ class _ShardWriter:
         self._engine = engine
         self._data_dir = data_dir
         self._conn: Connection | None = None
-        self._key: dict[str, int] = {}
+        self._collection = 0
 
     def __enter__(self) -> "_ShardWriter":
         return self
@@ -333,23 +361,19 @@ class _ShardWriter:
     def open(self, collection_id: int) -> None:
         if self._conn is not None:
             return
-        self._key = {"k": ADVISORY_LOCK_CLASS, "c": collection_id}
+        self._collection = collection_id
         conn = self._engine.connect().execution_options(isolation_level="AUTOCOMMIT")
         self._conn = conn
-        alone = conn.execute(text("SELECT pg_try_advisory_lock(:k, :c)"), self._key).scalar_one()
-        referenced = set(
-            conn.execute(
-                text("SELECT path FROM feature_shards WHERE collection_id = :c"), self._key
-            ).scalars()
-        )
+        alone = locks.try_lock(conn, Lock.SHARDS, collection_id)
+        referenced = set(catalogue.shard_paths(conn, collection_id))
         remove_orphans(self._data_dir, collection_id, referenced, 0 if alone else ORPHAN_AGE_S)
-        conn.execute(text("SELECT pg_advisory_lock_shared(:k, :c)"), self._key)
+        locks.lock(conn, Lock.SHARDS, collection_id, shared=True)
         if alone:
-            conn.execute(text("SELECT pg_advisory_unlock(:k, :c)"), self._key)
+            locks.unlock(conn, Lock.SHARDS, collection_id)
 
     def __exit__(self, *exc: object) -> None:
         if self._conn is not None:
-            self._conn.execute(text("SELECT pg_advisory_unlock_shared(:k, :c)"), self._key)
+            locks.unlock(self._conn, Lock.SHARDS, self._collection, shared=True)
             self._conn.close()
 
 

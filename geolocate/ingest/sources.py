@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from geolocate.errors import ConfigError, RejectedItem
+from geolocate.errors import ConfigError, InvalidOption, RejectedItem
 from geolocate.ingest.exif import check_position
 
 IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"})
@@ -99,9 +99,7 @@ def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator
                 "expected path,lat,lon[,heading,alt_m]"
             )
         if role is not None and "role" not in header:
-            raise ConfigError(
-                f"{manifest}: --role {role} given but the manifest has no role column"
-            )
+            raise InvalidOption("role", role, f"is given but {manifest} has no role column")
         reader.fieldnames = header
         for row in reader:
             line = reader.line_num
@@ -125,7 +123,7 @@ def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator
                     raise RejectedItem(
                         "outside-manifest",
                         f"{manifest}:{line}: {name} leads outside the manifest's folder "
-                        "(pass --allow-outside to accept such paths)",
+                        "(refused unless paths outside it are allowed)",
                     )
                 yield Item(
                     path=joined,

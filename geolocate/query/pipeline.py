@@ -10,18 +10,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, text
 
+from geolocate.catalogue import cellsets, collections, images
+from geolocate.catalogue.images import Place
 from geolocate.errors import NotReady, RejectedItem
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index import build as index_build
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import CorruptIndex, IndexParams, LoadedIndex
-from geolocate.ingest import catalogue
 from geolocate.query.match import CellStats, ImageMatch, MatchParams, match_cell
-from geolocate.query.pool import Estimate, Place, PoolParams, Ranked, estimate, pool, rank
+from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
 from geolocate.query.prior import Prior
+from geolocate.workspace import Workspace
 
 DEFAULT_MEMORY_BUDGET = 4 << 30
 
@@ -104,50 +105,32 @@ class Localizer:
     """
 
     def __init__(
-        self,
-        engine: Engine,
-        data_dir: Path,
-        collection: str,
-        options: QueryOptions,
-        cell_set_id: int | None = None,
+        self, ws: Workspace, options: QueryOptions, cell_set_id: int | None = None
     ) -> None:
-        self.engine = engine
-        self.data_dir = data_dir
+        self.ws = ws
+        self.engine = ws.engine
+        self.data_dir = ws.data_dir
         self.options = options
-        with engine.connect() as conn:
-            self.collection = catalogue.require_collection(conn, collection)
-            params = conn.execute(
-                text("SELECT feature_params FROM collections WHERE id = :c"),
-                {"c": self.collection.id},
-            ).scalar_one()
-            self.cell_set_id = (
-                cell_set_id
-                or conn.execute(
-                    text("SELECT current_cell_set(:c)"), {"c": self.collection.id}
-                ).scalar_one()
-            )
-            cells, indexed = conn.execute(
-                text(
-                    "SELECT count(*), count(x.cell_id) FROM cell_set_cells sc "
-                    "JOIN cell_sets s ON s.id = sc.set_id "
-                    "LEFT JOIN cell_indexes x ON x.cell_id = sc.cell_id "
-                    "WHERE sc.set_id = :s AND s.collection_id = :c"
-                ),
-                {"s": self.cell_set_id, "c": self.collection.id},
-            ).one()
-        if not params:
-            raise NotReady(
-                f"collection {collection!r} has no features yet: run `geolocate ingest` "
-                "or `geolocate features extract`"
-            )
-        if not cells:
-            raise NotReady(f"collection {collection!r} has no cells: run `geolocate cells build`")
-        if not indexed:
-            raise NotReady(
-                f"collection {collection!r} has no cell indexes: run `geolocate index build`"
-            )
-        self.max_side = int(params["max_side"])
-        self.max_features = int(params["max_features"])
+        with ws.engine.connect() as conn:
+            self.collection = collections.require(conn, ws.collection)
+            self.collection.require_features()
+            cell_set = cellsets.get(conn, self.collection, cell_set_id)
+            cells = [cell for cell, _ in cellsets.cells(conn, cell_set.id)]
+            if not cells:
+                raise NotReady(
+                    f"collection {ws.collection!r} has no cells",
+                    step="cells build",
+                    collection=ws.collection,
+                )
+            if not cellsets.indexed(conn, cells):
+                raise NotReady(
+                    f"collection {ws.collection!r} has no cell indexes",
+                    step="index build",
+                    collection=ws.collection,
+                )
+        self.cell_set_id = cell_set.id
+        self.max_side = self.collection.max_side
+        self.max_features = self.collection.max_features
         self.cache = IndexCache(options.memory_budget)
 
     def localize(self, photo: Path, prior: Prior | None = None) -> QueryResult:
@@ -160,9 +143,15 @@ class Localizer:
         timings["features"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        cells = self._cells(prior)
+        cells, missing = self._cells(prior)
         timings["cells"] = time.perf_counter() - t
-        if not cells:
+        if missing:
+            shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
+            notes.append(
+                f"{len(missing)} of {len(cells) + len(missing)} cells to search have no index "
+                f"and were not searched ({shown}): build them with `geolocate index build`"
+            )
+        elif not cells:
             notes.append(
                 f"the prior ({prior.describe() if prior else ''}) covers no cell of "
                 f"collection {self.collection.name!r}: no result"
@@ -210,64 +199,38 @@ class Localizer:
             except CorruptIndex as exc:
                 # Never use a damaged index: rebuild it from the feature store, then load.
                 notes.append(f"cell {cell_id}: {exc}; rebuilt")
-                url = self.engine.url.render_as_string(hide_password=False)
                 with self.engine.connect() as conn:
                     row = index_build.index_rows(conn, [cell_id]).get(cell_id)
                 params = IndexParams.from_dict(row.params) if row else IndexParams()
                 index_build.build_cell(
-                    url, self.data_dir, self.collection.id, cell_id, "damaged", params
+                    self.ws.url, self.data_dir, self.collection.id, cell_id, "damaged", params
                 )
                 return index_build.load(self.engine, self.data_dir, cell_id)
 
         return self.cache.get(cell_id, load)
 
-    def _cells(self, prior: Prior | None) -> list[int]:
-        """Indexed cells of the set that intersect the prior (all of them without one).
-
-        The test is cells_for_prior's (db/200_cells.sql), on any set: a cell intersects
-        the prior when its centre lies within its radius (plus a circle prior's radius) of
-        the prior geometry, in metres of the collection's SRID. A circle prior stays a point
-        and a radius, so the test is exact for it.
-        """
-        near = "true"
-        params: dict[str, Any] = {"s": self.cell_set_id}
-        if prior is not None:
-            near = (
-                "ST_DWithin(cl.centre, ST_Transform(ST_SetSRID(ST_GeomFromGeoJSON(:g), 4326), "
-                ":srid), cl.radius_m + :r)"
-            )
-            params.update(g=prior.geojson, srid=self.collection.srid, r=prior.radius_m)
-        sql = (
-            "SELECT cl.id FROM cell_set_cells sc JOIN cells cl ON cl.id = sc.cell_id "
-            f"JOIN cell_indexes x ON x.cell_id = cl.id WHERE sc.set_id = :s AND {near} "
-            "ORDER BY cl.id"
-        )
+    def _cells(self, prior: Prior | None) -> tuple[list[int], list[int]]:
+        """(indexed, not indexed) cells of the set that intersect the prior (all of them
+        without one), through ``cells_for_prior``."""
         with self.engine.connect() as conn:
-            return [int(c) for c in conn.execute(text(sql), params).scalars()]
+            found = cellsets.cells_for_prior(
+                conn,
+                self.cell_set_id,
+                prior.geojson if prior else None,
+                prior.radius_m if prior else 0.0,
+            )
+            indexed = cellsets.indexed(conn, found)
+        return [c for c in found if c in indexed], [c for c in found if c not in indexed]
 
     def _places(self, image_ids: list[int], prior: Prior | None) -> dict[int, Place]:
-        if not image_ids:
-            return {}
-        inside = "true"
-        params: dict[str, Any] = {"ids": image_ids}
-        if prior is not None:
-            inside = (
-                "ST_DWithin(i.geom, ST_Transform(ST_SetSRID(ST_GeomFromGeoJSON(:g), 4326), "
-                ":srid), :r)"
-            )
-            params.update(g=prior.geojson, srid=self.collection.srid, r=prior.radius_m)
         with self.engine.connect() as conn:
-            rows = conn.execute(
-                text(
-                    "SELECT i.id, i.source_path, ST_Y(i.geom_wgs84) AS lat, "
-                    "ST_X(i.geom_wgs84) AS lon, ST_X(i.geom) AS x, ST_Y(i.geom) AS y, "
-                    f"{inside} AS in_prior FROM images i WHERE i.id = ANY(:ids)"
-                ),
-                params,
-            ).all()
-        return {
-            int(r.id): Place(r.lat, r.lon, r.x, r.y, r.source_path, bool(r.in_prior)) for r in rows
-        }
+            return images.places(
+                conn,
+                image_ids,
+                self.collection.srid,
+                prior.geojson if prior else None,
+                prior.radius_m if prior else 0.0,
+            )
 
     def close(self) -> None:
         self.cache.clear()

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geolocate.catalogue.images import Place
 from geolocate.query.match import ImageMatch
 
 
@@ -28,18 +29,6 @@ class PoolParams:
     inlier_scale: float = 30.0  # unrelated Lund pairs over 50 m apart almost never reach 30
     min_inliers: int = 12  # fewer and an image is no result at all
     unknown_below: float = 0.5
-
-
-@dataclass(frozen=True)
-class Place:
-    """Where a database image is: WGS84 and planar metres in the collection's SRID."""
-
-    lat: float
-    lon: float
-    x: float
-    y: float
-    path: str
-    in_prior: bool = True
 
 
 @dataclass

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from PIL import Image
 
-from geolocate.errors import ConfigError, RejectedItem
+from geolocate.errors import ConfigError, InvalidOption, RejectedItem
 from geolocate.ingest.exif import check_position, gps_position
 
 
@@ -42,10 +42,15 @@ def circle(text: str) -> Prior:
     """``LAT,LON,RADIUS_M``."""
     lat, lon, radius = _numbers(text, 3, "LAT,LON,RADIUS_M (e.g. 55.698,13.195,500)")
     _check(lat, lon, text)
-    if radius <= 0:
-        raise ConfigError(f"prior radius {radius} must be positive metres")
+    return circle_at(lat, lon, radius)
+
+
+def circle_at(lat: float, lon: float, radius_m: float) -> Prior:
+    """The circle of ``radius_m`` metres around a WGS84 position."""
+    if radius_m <= 0:
+        raise ConfigError(f"prior radius {radius_m} must be positive metres")
     point = json.dumps({"type": "Point", "coordinates": [lon, lat]})
-    return Prior(point, radius, f"within {radius:g} m of {lat:.6f},{lon:.6f}")
+    return Prior(point, radius_m, f"within {radius_m:g} m of {lat:.6f},{lon:.6f}")
 
 
 def bbox(text: str) -> Prior:
@@ -86,15 +91,15 @@ def geojson_file(path: Path) -> Prior:
 def from_exif(photo: Path, radius_m: float) -> Prior:
     """The photo's own EXIF GPS position, as a circle of ``radius_m``."""
     if radius_m <= 0:
-        raise ConfigError(f"--prior-exif radius {radius_m} must be positive metres")
+        raise InvalidOption("prior_exif", radius_m, "must be a positive radius in metres")
     try:
         with Image.open(photo) as img:
             position = gps_position(img, photo)
     except RejectedItem as exc:
-        raise ConfigError(f"--prior-exif: {exc}") from None
+        raise InvalidOption("prior_exif", None, f"needs the photo's GPS: {exc}") from None
     except OSError as exc:
-        raise ConfigError(f"--prior-exif: cannot read {photo} ({exc})") from None
-    return circle(f"{position.lat},{position.lon},{radius_m}")
+        raise InvalidOption("prior_exif", None, f"cannot read {photo} ({exc})") from None
+    return circle_at(position.lat, position.lon, radius_m)
 
 
 def _check(lat: float, lon: float, text: str) -> None:

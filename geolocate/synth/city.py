@@ -10,10 +10,8 @@ import io
 import itertools
 import json
 import math
-import os
 import shutil
 import time
-from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -23,7 +21,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from geolocate.errors import ConfigError
+from geolocate.errors import ConfigError, InvalidOption
+from geolocate.parallel import workers_or_all
+from geolocate.progress import Event, Progress, silent
 from geolocate.synth.exif import gps_exif, write_jpeg
 from geolocate.synth.geo import check_extent, check_origin, to_latlon
 from geolocate.synth.layout import points_needed
@@ -39,6 +39,7 @@ DB_CAMERA_HEIGHT_M = 2.5
 VISIBLE_SHARE = 0.02  # a facade "is seen" when it covers 2% of the picture
 CHUNK = 36
 OUTPUTS = ("db", "query", "manifest.csv", "world.json")
+TASK = "rendering"
 
 
 @dataclass(frozen=True)
@@ -52,11 +53,11 @@ class CityParams:
 
     def validate(self) -> None:
         if self.images < 1:
-            raise ConfigError(f"--images must be at least 1, got {self.images}")
+            raise InvalidOption("images", self.images, "must be at least 1")
         if self.queries < 0:
-            raise ConfigError(f"--queries must be 0 or more, got {self.queries}")
+            raise InvalidOption("queries", self.queries, "must be 0 or more")
         if self.workers is not None and self.workers < 1:
-            raise ConfigError(f"--workers must be at least 1, got {self.workers}")
+            raise InvalidOption("workers", self.workers, "must be at least 1")
         check_origin(*self.origin)
         if self.extent_km is not None:
             check_extent(self.extent_km, self.origin[0])
@@ -169,10 +170,10 @@ def _render_all(
     world: World,
     out_dir: Path,
     jobs: list[Job],
-    on_progress: Callable[[int], None] | None,
+    progress: Progress,
 ) -> list[dict[int, float]]:
     """Render every job; the facades each one sees, in job order."""
-    workers = min(params.workers or os.cpu_count() or 1, math.ceil(len(jobs) / CHUNK))
+    workers = min(workers_or_all(params.workers or 0), math.ceil(len(jobs) / CHUNK))
     # One contiguous span of the city per worker, its chunks queued in turn with the other
     # spans', so each worker mostly renders neighbours of what its texture cache holds.
     span = math.ceil(len(jobs) / max(workers, 1) / CHUNK) * CHUNK
@@ -182,8 +183,7 @@ def _render_all(
 
     def done(start: int, seen: list[dict[int, float]]) -> None:
         results[start] = seen
-        if on_progress is not None:
-            on_progress(len(seen))
+        progress(Event(TASK, advance=len(seen)))
 
     if workers <= 1:
         cv2.setNumThreads(1)
@@ -205,7 +205,7 @@ def make_city(
     out_dir: Path,
     params: CityParams,
     overwrite: bool = False,
-    on_progress: Callable[[int], None] | None = None,
+    progress: Progress = silent,
 ) -> CityResult:
     """Write `db/`, `query/`, `manifest.csv` and `world.json` under `out_dir`."""
     params.validate()
@@ -213,7 +213,8 @@ def make_city(
     world = params.world()
     _prepare(out_dir, overwrite)
     db, queries, kinds = plan(world, params)
-    seen = _render_all(params, world, out_dir, db + queries, on_progress)
+    progress(Event(TASK, total=len(db) + len(queries)))
+    seen = _render_all(params, world, out_dir, db + queries, progress)
     db_seen, q_seen = seen[: len(db)], seen[len(db) :]
     by_facade: dict[int, list[str]] = {}
     for job, facades in zip(db, db_seen, strict=True):

@@ -52,18 +52,3 @@ def jpeg_bytes(rgb: NDArray[np.uint8], exif: Image.Exif) -> bytes:
 
 def write_jpeg(path: Path, rgb: NDArray[np.uint8], exif: Image.Exif) -> None:
     path.write_bytes(jpeg_bytes(rgb, exif))
-
-
-def read_gps(path: Path) -> tuple[float, float, float | None]:
-    """(lat, lon, heading or None) from a JPEG's EXIF, as any EXIF reader sees them."""
-    with Image.open(path) as img:
-        gps = img.getexif().get_ifd(ExifTags.IFD.GPSInfo)
-
-    def deg(dms: tuple[float, float, float], ref: str, neg: str) -> float:
-        value = float(dms[0]) + float(dms[1]) / 60 + float(dms[2]) / 3600
-        return -value if ref == neg else value
-
-    lat = deg(gps[GPS.GPSLatitude], gps[GPS.GPSLatitudeRef], "S")
-    lon = deg(gps[GPS.GPSLongitude], gps[GPS.GPSLongitudeRef], "W")
-    heading = gps.get(GPS.GPSImgDirection)
-    return lat, lon, None if heading is None else float(heading)

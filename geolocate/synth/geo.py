@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from geolocate.errors import ConfigError
+from geolocate.errors import ConfigError, InvalidOption
 
 EARTH_RADIUS_M = 6_371_008.8
 MAX_ABS_LAT = 80.0  # beyond this the plane's metres stretch too much in longitude
@@ -22,8 +22,9 @@ def parse_origin(text: str) -> tuple[float, float]:
     try:
         lat, lon = (float(p) for p in parts)
     except ValueError:
-        msg = f"--origin must be LAT,LON in degrees, e.g. 55.70,13.19; got {text!r}"
-        raise ConfigError(msg) from None
+        raise InvalidOption(
+            "origin", text, "must be LAT,LON in degrees, e.g. 55.70,13.19"
+        ) from None
     check_origin(lat, lon)
     return lat, lon
 
@@ -39,12 +40,14 @@ def check_origin(lat: float, lon: float) -> None:
 
 def check_extent(extent_km: float, lat: float) -> None:
     if not (math.isfinite(extent_km) and extent_km > 0):
-        raise ConfigError(f"--extent-km must be a positive number of kilometres, got {extent_km}")
+        raise InvalidOption("extent_km", extent_km, "must be a positive number of kilometres")
     half_deg = math.degrees(extent_km * 500.0 / EARTH_RADIUS_M)
     if abs(lat) + half_deg > MAX_ABS_LAT + 5:
-        raise ConfigError(
-            f"a {extent_km} km region around latitude {lat} reaches too close to a pole: "
-            "use a smaller --extent-km or an origin nearer the equator"
+        raise InvalidOption(
+            "extent_km",
+            extent_km,
+            f"reaches too close to a pole around latitude {lat}: "
+            "use a smaller region or an origin nearer the equator",
         )
 
 

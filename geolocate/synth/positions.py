@@ -8,7 +8,7 @@ written one chunk at a time with numpy, so 10 million rows never exist at once.
 
 import functools
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from geolocate.errors import ConfigError
+from geolocate.progress import Event, Progress, silent
 from geolocate.synth.geo import check_extent, check_origin, to_latlon
 from geolocate.synth.layout import HEADINGS, Layout, make_layout, points_needed
 
@@ -97,7 +98,7 @@ def write_positions(
     seed: int = 0,
     origin: tuple[float, float] = (55.7047, 13.1910),
     extent_km: float | None = None,
-    on_progress: Callable[[int], None] | None = None,
+    progress: Progress = silent,
 ) -> Layout:
     """Write `count` rows `path,lat,lon,heading`; returns the layout they lie on."""
     validate(count, origin, extent_km)
@@ -107,10 +108,10 @@ def write_positions(
     tmp = out.with_name(out.name + ".part")
     with tmp.open("w", encoding="ascii", newline="") as fh:
         fh.write(HEADER)
+        progress(Event("positions", total=count))
         for n, text in _chunks(layout, origin, count):
             fh.write(text)
-            if on_progress is not None:
-                on_progress(n)
+            progress(Event("positions", advance=n))
     tmp.replace(out)
     return layout
 

@@ -1,0 +1,57 @@
+"""Database images as the query and the evaluation see them: where each one is."""
+
+from dataclasses import dataclass
+
+from geolocate.catalogue.sql import DB, rows
+
+
+@dataclass(frozen=True)
+class Place:
+    """Where a database image is: WGS84 and planar metres in the collection's SRID."""
+
+    lat: float
+    lon: float
+    x: float
+    y: float
+    path: str
+    in_prior: bool = True
+
+
+def places(
+    conn: DB,
+    image_ids: list[int],
+    srid: int,
+    prior_geojson: str | None = None,
+    within_m: float = 0.0,
+) -> dict[int, Place]:
+    """image id -> its place; ``in_prior`` says whether it lies within ``within_m`` of the
+    WGS84 prior geometry (the query's post-filter; always true without a prior)."""
+    if not image_ids:
+        return {}
+    inside = "true"
+    if prior_geojson is not None:
+        inside = (
+            "ST_DWithin(i.geom, ST_Transform(ST_SetSRID(ST_GeomFromGeoJSON(%(g)s), 4326), "
+            "%(srid)s), %(r)s)"
+        )
+    found = rows(
+        conn,
+        "SELECT i.id, i.source_path, ST_Y(i.geom_wgs84) AS lat, ST_X(i.geom_wgs84) AS lon, "
+        f"ST_X(i.geom) AS x, ST_Y(i.geom) AS y, {inside} AS in_prior "
+        "FROM images i WHERE i.id = ANY(%(ids)s)",
+        {"ids": image_ids, "g": prior_geojson, "srid": srid, "r": within_m},
+    )
+    return {
+        int(r.id): Place(r.lat, r.lon, r.x, r.y, r.source_path, bool(r.in_prior)) for r in found
+    }
+
+
+def ids_by_path(conn: DB, collection_id: int, paths: list[str]) -> dict[str, int]:
+    """source path -> image id, for the paths the collection holds."""
+    found = rows(
+        conn,
+        "SELECT source_path, id FROM images "
+        "WHERE collection_id = %(c)s AND source_path = ANY(%(p)s)",
+        {"c": collection_id, "p": paths},
+    )
+    return {str(r.source_path): int(r.id) for r in found}

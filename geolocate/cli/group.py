@@ -1,0 +1,60 @@
+"""The command groups' shared behaviour: library errors become one line and an exit code.
+
+The library never knows the CLI: an :class:`~geolocate.errors.InvalidOption` names the
+setting by its library field (``n_max``) and a :class:`~geolocate.errors.NotReady` names
+the step to run (``cells build``). Here, where the command line is known, the field
+becomes the flag the user typed (``--n-max``) and the step the command to run.
+"""
+
+from typing import Any
+
+import typer
+from rich.console import Console
+from typer.core import TyperGroup
+
+from geolocate.errors import GeolocateError, InvalidOption, NotReady
+
+err_console = Console(stderr=True)
+_LEAF = "geolocate.command"
+
+
+class Group(TyperGroup):
+    """Every group of the tool (root and subgroups): records the command it runs, and at
+    the root turns a GeolocateError into one line on stderr and its exit code."""
+
+    def resolve_command(self, ctx: Any, args: list[str]) -> Any:
+        name, command, rest = super().resolve_command(ctx, args)
+        ctx.meta[_LEAF] = command
+        return name, command, rest
+
+    def invoke(self, ctx: Any) -> Any:
+        if ctx.parent is not None:
+            return super().invoke(ctx)
+        try:
+            return super().invoke(ctx)
+        except GeolocateError as exc:
+            line = message(exc, ctx.meta.get(_LEAF))
+            err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+            raise typer.Exit(exc.exit_code) from None
+
+
+def message(exc: GeolocateError, command: Any) -> str:
+    """The error's line in the words of the command line."""
+    if isinstance(exc, InvalidOption):
+        return exc.render(flag_of(command, exc.field))
+    if isinstance(exc, NotReady) and exc.step:
+        target = f" -c {exc.collection}" if exc.collection else ""
+        return f"{exc.detail}: run `geolocate {exc.step}{target}` first"
+    return str(exc)
+
+
+def flag_of(command: Any, field: str) -> str:
+    """The longest flag of the command's option for ``field`` — named so, or spelt
+    ``--field-name`` — else the field itself."""
+    spelt = "--" + field.replace("_", "-")
+    for param in getattr(command, "params", []):
+        if getattr(param, "param_type_name", "") != "option":
+            continue
+        if param.name == field or spelt in param.opts:
+            return str(max(param.opts, key=len))
+    return field
