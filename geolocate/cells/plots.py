@@ -106,3 +106,45 @@ def _map(
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return path
+
+
+def write_size_histograms(
+    engine: Engine, set_ids: dict[str, int], path: Path, title: str = "images per cell"
+) -> Path:
+    """The paper's Fig. 4 for several cell sets: one panel per set, the same bins and scale.
+
+    ``set_ids`` maps a panel title (e.g. "fixed, r = 400 m") to a cell set id. The bins are
+    logarithmic when the sizes span more than a factor of 20, as fixed cells over towns and
+    countryside do, so both the small and the crowded cells stay visible.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the plot folder {path.parent} ({exc.strerror})") from None
+    with engine.connect() as conn:
+        sizes = {name: [c.n_images for c in cells_of(conn, sid)] for name, sid in set_ids.items()}
+    every = [n for values in sizes.values() for n in values] or [1]
+    lo, hi = max(1, min(every)), max(every)
+    log = hi > 20 * lo
+    bins = np.geomspace(lo, hi + 1, 30) if log else np.linspace(0, hi + 1, 30)
+    fig, axes = plt.subplots(
+        1, len(sizes), figsize=(4.2 * len(sizes), 3.8), sharex=True, squeeze=False
+    )
+    for ax, (name, values) in zip(axes[0], sizes.items(), strict=True):
+        ax.hist(values, bins=bins, color="#3b6ea8", edgecolor="white")
+        if log:
+            ax.set_xscale("log")
+        ax.set_xlabel("images per cell")
+        ax.set_ylabel("cells")
+        biggest = max(values) if values else 0
+        ax.set_title(f"{name}\n{len(values)} cells, largest {biggest:,}", fontsize="medium")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -14,10 +14,10 @@ from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, Min
 from geolocate.cli.schemes import evaluate_schemes
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
-from geolocate.evaluate import runs
+from geolocate.evaluate import paired, runs
 from geolocate.evaluate.job import EvaluationJob, parse_ks, parse_prior, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.evaluate.tables import ablation_rows, pct, summary_rows
+from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, pct, summary_rows
 from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import counted_task, progress_bar
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
@@ -92,8 +92,18 @@ def evaluate(
         bool, typer.Option("--list", help="List the stored runs (of --collection if given).")
     ] = False,
     compare: Annotated[
-        tuple[int, int] | None,
-        typer.Option("--compare", help="Show two stored runs side by side: --compare 3 4."),
+        bool,
+        typer.Option(
+            "--compare",
+            help="Show stored runs side by side, with the paired difference of each against "
+            "the first and its 95% interval: --compare 3 4 [5 ...].",
+        ),
+    ] = False,
+    run_ids: Annotated[
+        list[int] | None,
+        typer.Argument(
+            help="With --compare: the ids of the runs (`--list` shows them).", show_default=False
+        ),
     ] = None,
     schemes: Annotated[
         str | None,
@@ -121,7 +131,7 @@ def evaluate(
       geolocate evaluate -c city --queries /tmp/city/manifest.csv --plot plots/
       geolocate evaluate -c lund --queries ../shared/data/lund --prior truth:200 --json
       geolocate evaluate --list
-      geolocate evaluate --compare 3 4
+      geolocate evaluate --compare 3 4 5
       geolocate evaluate -c city --queries /tmp/city/manifest.csv --schemes dynamic,fixed,single
     """
     settings = settings_of(ctx)
@@ -132,12 +142,17 @@ def evaluate(
         with engine.connect() as conn:
             _print_list(runs.list_runs(conn, name), as_json)
         return
-    if compare is not None:
+    if compare or run_ids:
+        if not compare or len(run_ids or []) < 2:
+            raise ConfigError(
+                "give --compare and two or more run ids, e.g. --compare 3 4 "
+                "(`geolocate evaluate --list` shows them)"
+            )
         with engine.connect() as conn:
-            _print_compare([runs.load(conn, r) for r in compare], as_json)
+            _print_compare([runs.load(conn, r) for r in run_ids or []], as_json)
         return
     if queries is None:
-        raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN)")
+        raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN ...)")
     options = EvalOptions(
         within_m=within,
         ks=parse_ks(k),
@@ -207,9 +222,10 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
     for name, value in summary_rows(summary):
         table.add_row(name, value)
     out.print(table)
+    out.print(INTERVAL_NOTE)
     if job.evaluation.ablation:
         ablation = Table("stage", *[f"@{k}" for k in summary.ks], "precision@1", title="ablation")
-        for row in ablation_rows(job.evaluation.ablation, summary.ks):
+        for row in ablation_rows(job.evaluation.ablation, summary.ks, summary):
             ablation.add_row(*row)
         out.print(ablation)
     out.print(f"per-query CSV and summary in {job.out_dir}")
@@ -257,14 +273,31 @@ def _print_list(stored: list[runs.StoredRun], as_json: bool) -> None:
 
 
 def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
+    sides = [paired.Side(f"run {r.id}", r.outcomes, r.summary) for r in stored]
+    comparisons = paired.compare_all(sides)
     if as_json:
+        against = {c.other: c.as_dict() for c in comparisons}
         typer.echo(
-            json.dumps([{"run": r.id, "params": r.params, **r.summary.as_dict()} for r in stored])
+            json.dumps(
+                [
+                    {
+                        "run": r.id,
+                        "params": r.params,
+                        **r.summary.as_dict(),
+                        **({"difference": against[s.name]} if s.name in against else {}),
+                    }
+                    for r, s in zip(stored, sides, strict=True)
+                ]
+            )
         )
         return
+    titles, cells, notes = paired.difference_columns(comparisons)
     table = Table(
-        "measure", *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored]
+        "measure",
+        *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored],
+        *titles,
     )
+    blank = [""] * len(titles)
     params = ["collection", "prior", "within_m", "queries", "code"]
     for name in params:
         values = []
@@ -275,9 +308,11 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
                 values.append(r.code_version)
             else:
                 values.append(str(r.params.get(name, "")))
-        table.add_row(name, *values)
+        table.add_row(name, *values, *blank)
     per_run = [dict(summary_rows(r.summary)) for r in stored]
     measures = list(dict.fromkeys(m for rows in per_run for m in rows))
     for m in measures:
-        table.add_row(m, *[rows.get(m, "-") for rows in per_run])
+        table.add_row(m, *[rows.get(m, "-") for rows in per_run], *cells.get(m, blank))
     out.print(table)
+    for line in notes:
+        out.print(f"note: {line}")

@@ -8,6 +8,7 @@ from rich.console import Console
 from rich.table import Table
 from sqlalchemy import Engine
 
+from geolocate.evaluate import paired
 from geolocate.evaluate import schemes as api
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.parallel import counted_task, progress_bar
@@ -50,15 +51,32 @@ def evaluate_schemes(
             advance=advance,
             on_start=on_start,
         )
+    sides = [paired.Side(r.scheme, r.job.evaluation.outcomes, r.job.evaluation.summary)
+             for r in report.runs]  # fmt: skip
+    comparisons = paired.compare_all(sides)
     if as_json:
-        typer.echo(json.dumps(api.runs_json(report)))
+        against = {c.other: c.as_dict() for c in comparisons}
+        typer.echo(
+            json.dumps(
+                [
+                    {**run, **({"difference": against[s.name]} if s.name in against else {})}
+                    for run, s in zip(api.runs_json(report), sides, strict=True)
+                ]
+            )
+        )
         return
     for line in report.notes:
         err.print(f"note: {line}")
-    table = Table("measure", *[r.scheme for r in report.runs], title=f"schemes on {collection}")
+    titles, cells, notes = paired.difference_columns(comparisons)
+    table = Table(
+        "measure", *[r.scheme for r in report.runs], *titles, title=f"schemes on {collection}"
+    )
+    blank = [""] * len(titles)
     for measure, values in api.comparison_rows(report):
-        table.add_row(measure, *values)
+        table.add_row(measure, *values, *cells.get(measure, blank))
     out.print(table)
+    for line in notes:
+        out.print(f"note: {line}")
     for r in report.runs:
         out.print(f"{r.scheme}: run {r.job.run_id} ({r.label}), files in {r.job.out_dir}")
     for f in report.plots:

@@ -29,6 +29,15 @@ Extent = Annotated[
 Seed = Annotated[
     int, typer.Option("--seed", help="Random seed: same seed and arguments, same bytes.")
 ]
+Contrast = Annotated[
+    float | None,
+    typer.Option(
+        "--density-contrast",
+        help="Images per km² in the towns over the countryside (the cell paper's urban/rural "
+        "Taiwan: ~2000). Default: ~180, 85% of the images in the towns.",
+        show_default=False,
+    ),
+]
 
 
 def _progress() -> Progress:
@@ -50,6 +59,7 @@ def city(
     seed: Seed = 0,
     origin: Origin = "55.7047,13.1910",
     extent_km: Extent = None,
+    density_contrast: Contrast = None,
     workers: Annotated[
         int | None,
         typer.Option(
@@ -62,11 +72,17 @@ def city(
 ) -> None:
     """Render a synthetic city: geotagged JPEG database and query images with ground truth.
 
-    Example: geolocate synth city /tmp/city --images 1000 --queries 100 --seed 1
+    Examples:
+
+    \b
+      geolocate synth city /tmp/city --images 1000 --queries 100 --seed 1
+      geolocate synth city /tmp/taiwan --images 10000 --queries 500 --density-contrast 2000
     """
     from geolocate.synth.city import CityParams, make_city  # cv2, scipy: only when used
 
-    params = CityParams(images, queries, seed, parse_origin(origin), extent_km, workers)
+    params = CityParams(
+        images, queries, seed, parse_origin(origin), extent_km, workers, density_contrast
+    )
     params.validate()
     with _progress() as bar:
         task = bar.add_task("rendering", total=images + queries)
@@ -75,7 +91,8 @@ def city(
     kinds = ", ".join(f"{n} {k}" for k, n in result.query_kinds.items()) or "none"
     out.print(
         f"{result.n_db} db and {result.n_queries} query images ({kinds}) in {out_dir} "
-        f"in {result.seconds:.1f} s; images per km²: {urban:.0f} urban, {rural:.1f} rural"
+        f"in {result.seconds:.1f} s; images per km²: {urban:.0f} urban, {rural:.1f} rural "
+        f"(contrast {urban / rural if rural else float('inf'):.0f})"
     )
 
 
@@ -88,20 +105,23 @@ def positions(
     seed: Seed = 0,
     origin: Origin = "55.7047,13.1910",
     extent_km: Extent = None,
+    density_contrast: Contrast = None,
 ) -> None:
     """Write realistic database image positions without pixels, streamed in chunks.
 
     Example: geolocate synth positions /tmp/positions.csv --count 10000000 --seed 1
     """
-    from geolocate.synth.positions import write_positions
+    from geolocate.synth.positions import density_per_km2, write_positions
 
     where = parse_origin(origin)
     with _progress() as bar:
         task = bar.add_task("positions", total=max(count, 0))
         layout = write_positions(
-            out_csv, count, seed, where, extent_km, lambda n: bar.advance(task, n)
+            out_csv, count, seed, where, extent_km, lambda n: bar.advance(task, n), density_contrast
         )
+    urban, rural = density_per_km2(layout)
     out.print(
         f"{count} positions on {layout.n_points} sample points in a "
-        f"{layout.extent_m / 1000:g} km square, {len(layout.cores)} urban cores: {out_csv}"
+        f"{layout.extent_m / 1000:g} km square, {len(layout.cores)} urban cores: {out_csv}; "
+        f"images per km²: {urban:.0f} urban, {rural:.1f} rural"
     )

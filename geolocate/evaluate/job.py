@@ -117,7 +117,7 @@ def run_evaluation(
         ]
         if plot_dir is not None:
             files += plots.write_plots(
-                {label or options.prior_label: evaluation.outcomes},
+                {label or plots.prior_legend(options.prior_label): evaluation.outcomes},
                 options.within_m,
                 max(options.ks),
                 plot_dir,

@@ -10,6 +10,9 @@
 - **confidence**: the fraction answered (confidence at or above the threshold), the
   precision of those answers (estimate within X m), and the curve of that precision against
   coverage as the threshold moves.
+
+Every share comes with its 95% Wilson interval (:meth:`Summary.intervals`), derived from
+the share and its denominator, so runs stored before intervals existed show them too.
 """
 
 import math
@@ -18,6 +21,8 @@ from typing import Any
 
 import numpy as np
 from pyproj import Geod
+
+from geolocate.evaluate.intervals import CONFIDENCE, Interval, share_interval
 
 WGS84 = Geod(ellps="WGS84")
 
@@ -100,17 +105,58 @@ class Summary:
     throughput_qps: float | None
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def n_answered(self) -> int:
+        return round(self.answered * self.n_queries)
+
+    def recall_interval(self, k: int) -> Interval | None:
+        return share_interval(self.recall[k], self.n_queries)
+
+    def precision_interval(self, k: int) -> Interval | None:
+        if self.precision is None or k not in self.precision:
+            return None
+        return share_interval(self.precision[k], self.n_with_matches)
+
+    def answered_interval(self) -> Interval | None:
+        return share_interval(self.answered, self.n_queries)
+
+    def answered_precision_interval(self) -> Interval | None:
+        if self.answered_precision is None:
+            return None
+        return share_interval(self.answered_precision, self.n_answered)
+
+    def intervals(self) -> dict[str, Any]:
+        """The 95% Wilson interval [low, high] of every share, as JSON-able data."""
+
+        def pair(i: Interval | None) -> list[float] | None:
+            return None if i is None else i.as_list()
+
+        return {
+            "method": "wilson",
+            "confidence": CONFIDENCE,
+            "recall": {str(k): pair(self.recall_interval(k)) for k in self.recall},
+            "precision": (
+                None
+                if self.precision is None
+                else {str(k): pair(self.precision_interval(k)) for k in self.precision}
+            ),
+            "answered": pair(self.answered_interval()),
+            "answered_precision": pair(self.answered_precision_interval()),
+        }
+
     def as_dict(self) -> dict[str, Any]:
         out = asdict(self)
         # JSON object keys are strings; keep k order readable.
         out["recall"] = {str(k): v for k, v in self.recall.items()}
         if self.precision is not None:
             out["precision"] = {str(k): v for k, v in self.precision.items()}
+        out["intervals"] = self.intervals()  # derived: recomputed, never read back
         return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Summary":
         data = dict(data)
+        data.pop("intervals", None)
         data["recall"] = {int(k): float(v) for k, v in data["recall"].items()}
         if data.get("precision") is not None:
             data["precision"] = {int(k): float(v) for k, v in data["precision"].items()}

@@ -26,7 +26,7 @@ from sqlalchemy import Connection, Engine, text
 from geolocate.errors import ConfigError, GeolocateError
 from geolocate.evaluate import plots, runs
 from geolocate.evaluate.metrics import Outcome
-from geolocate.evaluate.tables import ablation_rows, summary_rows
+from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, summary_rows
 from geolocate.features.image import DEFAULT_MAX_SIDE
 from geolocate.query.draw import draw_pairs
 
@@ -270,6 +270,7 @@ def _page(
         _table(["parameter", "value"], [[k, _param(v)] for k, v in sorted(run.params.items())], 2),
         "<h2>Summary</h2>",
         _table(["measure", "value"], [list(r) for r in summary_rows(s)]),
+        f'<p class="meta">{_e(INTERVAL_NOTE)}; the plots shade the same intervals.</p>',
     ]
     ablation = s.extra.get("ablation")
     if ablation:  # in stage order (runs.load restores it)
@@ -277,7 +278,7 @@ def _page(
             "<h2>Ablation</h2>",
             _table(
                 ["stage", *[f"@{k}" for k in s.ks], "precision@1"],
-                ablation_rows(ablation, s.ks),
+                ablation_rows(ablation, s.ks, s),
             ),
         ]
     if figures:

@@ -1,28 +1,68 @@
-"""Summaries as rows of (measure, value) text, shared by the CLI, the demo and the report."""
+"""Summaries as rows of (measure, value) text, shared by the CLI, the demo and the report.
 
+Every share is shown with its 95% Wilson interval, as ``32.0% [20.8, 45.8]``.
+"""
+
+from geolocate.evaluate.intervals import Interval, share_interval
 from geolocate.evaluate.metrics import Summary
+
+INTERVAL_NOTE = "[low, high]: 95% Wilson interval of the share over its queries"
 
 
 def pct(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
+def pct_ci(value: float | None, interval: Interval | None) -> str:
+    """``32.0% [20.8, 45.8]``; the bare share when there is no interval."""
+    if value is None or interval is None:
+        return pct(value)
+    return f"{pct(value)} [{100 * interval.low:.1f}, {100 * interval.high:.1f}]"
+
+
 def _num(value: float | None, unit: str, digits: int = 1) -> str:
     return "-" if value is None else f"{value:.{digits}f}{unit}"
 
 
+def recall_label(within_m: float, k: int) -> str:
+    return f"within {within_m:g} m @{k}"
+
+
+def precision_label(k: int) -> str:
+    return f"precision@{k}"
+
+
+def answered_label(min_confidence: float) -> str:
+    return f"answered (confidence >= {min_confidence:g})"
+
+
+def answered_precision_label(within_m: float) -> str:
+    return f"answers within {within_m:g} m"
+
+
+ERROR_MEDIAN = "error median"
+ERROR_P90 = "error 90th percentile"
+
+
 def summary_rows(s: Summary) -> list[tuple[str, str]]:
     rows = [("queries", f"{s.n_queries}" + (f" ({s.n_failed} failed)" if s.n_failed else ""))]
-    rows += [(f"within {s.within_m:g} m @{k}", pct(v)) for k, v in s.recall.items()]
+    rows += [
+        (recall_label(s.within_m, k), pct_ci(v, s.recall_interval(k))) for k, v in s.recall.items()
+    ]
     if s.precision:
         rows.append(("queries with known matches", str(s.n_with_matches)))
-        rows += [(f"precision@{k}", pct(v)) for k, v in s.precision.items()]
+        rows += [
+            (precision_label(k), pct_ci(v, s.precision_interval(k))) for k, v in s.precision.items()
+        ]
     rows += [
         ("queries with an estimate", str(s.n_estimated)),
-        ("error median", _num(s.error_median_m, " m")),
-        ("error 90th percentile", _num(s.error_p90_m, " m")),
-        (f"answered (confidence >= {s.min_confidence:g})", pct(s.answered)),
-        (f"answers within {s.within_m:g} m", pct(s.answered_precision)),
+        (ERROR_MEDIAN, _num(s.error_median_m, " m")),
+        (ERROR_P90, _num(s.error_p90_m, " m")),
+        (answered_label(s.min_confidence), pct_ci(s.answered, s.answered_interval())),
+        (
+            answered_precision_label(s.within_m),
+            pct_ci(s.answered_precision, s.answered_precision_interval()),
+        ),
         ("latency p50", _num(s.latency_p50_s, " s", 2)),
         ("latency p95", _num(s.latency_p95_s, " s", 2)),
         ("throughput", _num(s.throughput_qps, " queries/s", 2)),
@@ -31,14 +71,28 @@ def summary_rows(s: Summary) -> list[tuple[str, str]]:
 
 
 def ablation_rows(
-    ablation: dict[str, dict[str, dict[str, float] | None]], ks: list[int]
+    ablation: dict[str, dict[str, dict[str, float] | None]],
+    ks: list[int],
+    summary: Summary | None = None,
 ) -> list[list[str]]:
-    """One row per stage: recall@k for each k, then precision@1 where known."""
+    """One row per stage: recall@k for each k, then precision@1 where known.
+
+    With the run's ``summary`` (its query counts) each share carries its interval.
+    """
+    n_all = summary.n_queries if summary else 0
+    n_known = summary.n_with_matches if summary else 0
     out = []
     for stage, values in ablation.items():
         recall = values.get("recall") or {}
         precision = values.get("precision") or {}
-        row = [stage] + [pct(recall.get(str(k))) for k in ks]
-        row.append(pct(precision.get(str(ks[0]))) if precision else "-")
+        row = [stage]
+        for k in ks:
+            v = recall.get(str(k))
+            row.append(pct_ci(v, None if v is None else share_interval(v, n_all)))
+        if precision:
+            v = precision.get(str(ks[0]))
+            row.append(pct_ci(v, None if v is None else share_interval(v, n_known)))
+        else:
+            row.append("-")
         out.append(row)
     return out

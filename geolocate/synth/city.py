@@ -26,7 +26,7 @@ import numpy as np
 from geolocate.errors import ConfigError
 from geolocate.synth.exif import gps_exif, write_jpeg
 from geolocate.synth.geo import check_extent, check_origin, to_latlon
-from geolocate.synth.layout import points_needed
+from geolocate.synth.layout import URBAN_SHARE, points_needed, urban_share_for
 from geolocate.synth.positions import db_rows, density_per_km2
 from geolocate.synth.queries import degrade, plan_queries
 from geolocate.synth.render import Camera, render
@@ -49,6 +49,8 @@ class CityParams:
     origin: tuple[float, float] = (55.7047, 13.1910)
     extent_km: float | None = None
     workers: int | None = None  # None: all cores
+    # Images per km² in the towns over the countryside; None: the layout's own (~180).
+    density_contrast: float | None = None
 
     def validate(self) -> None:
         if self.images < 1:
@@ -60,10 +62,19 @@ class CityParams:
         check_origin(*self.origin)
         if self.extent_km is not None:
             check_extent(self.extent_km, self.origin[0])
+        self.urban_share()  # an unreachable contrast fails here, before any pixel
+
+    def urban_share(self) -> float:
+        if self.density_contrast is None:
+            return URBAN_SHARE
+        extent = None if self.extent_km is None else self.extent_km * 1000.0
+        return urban_share_for(self.density_contrast, points_needed(self.images), extent)
 
     def world(self) -> World:
         extent = None if self.extent_km is None else self.extent_km * 1000.0
-        return make_world(self.seed, points_needed(self.images), extent, self.origin)
+        return make_world(
+            self.seed, points_needed(self.images), extent, self.origin, self.urban_share()
+        )
 
 
 @dataclass(frozen=True)
@@ -265,7 +276,12 @@ def _write_world(
     doc = {
         "generator": "geolocate synth city",
         "format": 1,
-        "params": {k: v for k, v in asdict(params).items() if k != "workers"},
+        # density_contrast only when chosen: the default city's bytes stay as they were
+        "params": {
+            k: v
+            for k, v in asdict(params).items()
+            if k != "workers" and (k != "density_contrast" or v is not None)
+        },
         **world.describe(),
         "density_images_per_km2": {"urban": round(urban, 3), "rural": round(rural, 3)},
         "db_camera": {

@@ -7,6 +7,11 @@ street grids, one block (`STREET_SPACING_M`) apart, with Zipf-distributed sizes;
 on long, gently curving rural roads that connect the cores and wander across the region, so
 images per km² differ by two orders of magnitude between cores and countryside.
 Everything is numpy per core or per road; nothing is per point in Python.
+
+The *density contrast* (images per km² in the cores over those in the countryside; about
+180 by default) can be chosen instead: :func:`urban_share_for` finds the urban share that
+gives it. Every core has the same density (one street grid), so the contrast is the one
+knob that makes cells of one radius hold very different numbers of images.
 """
 
 import math
@@ -61,8 +66,8 @@ def points_needed(images: int) -> int:
     return math.ceil(images / HEADINGS)
 
 
-def _split_urban(n_points: int) -> tuple[list[int], int]:
-    n_urban = round(URBAN_SHARE * n_points) if n_points > 1 else n_points
+def _split_urban(n_points: int, urban_share: float = URBAN_SHARE) -> tuple[list[int], int]:
+    n_urban = round(urban_share * n_points) if n_points > 1 else n_points
     k = max(1, round(math.sqrt(n_points) / 15))
     weights = 1.0 / np.arange(1, k + 1)
     sizes = np.floor(weights / weights.sum() * n_urban).astype(int)
@@ -76,11 +81,41 @@ def _core_radius(n: int) -> float:
     return max(60.0, math.sqrt(area / math.pi))
 
 
-def default_extent_m(n_points: int) -> float:
-    sizes, _ = _split_urban(n_points)
+def default_extent_m(n_points: int, urban_share: float = URBAN_SHARE) -> float:
+    sizes, _ = _split_urban(n_points, urban_share)
     urban_area = sum(math.pi * _core_radius(n) ** 2 for n in sizes)
     side = math.sqrt(urban_area / URBAN_AREA_SHARE)
     return max(MIN_EXTENT_M, math.ceil(side / 100.0) * 100.0)
+
+
+def density_contrast(n_points: int, extent_m: float | None, urban_share: float) -> float:
+    """Images per km² in the cores over those in the countryside, as the layout will have."""
+    sizes, n_rural = _split_urban(n_points, urban_share)
+    extent = default_extent_m(n_points, urban_share) if extent_m is None else extent_m
+    core_area = sum(math.pi * _core_radius(n) ** 2 for n in sizes)
+    rural_area = max(extent**2 - core_area, 1.0)
+    if n_rural == 0:
+        return math.inf
+    return (sum(sizes) / core_area) / (n_rural / rural_area)
+
+
+def urban_share_for(contrast: float, n_points: int, extent_m: float | None = None) -> float:
+    """The share of sample points in the cores that gives this density contrast."""
+    lo, hi = 1.0 / max(n_points, 2), 1.0 - 1.0 / max(n_points, 2)  # a point on each side
+    reach = (density_contrast(n_points, extent_m, lo), density_contrast(n_points, extent_m, hi))
+    if not contrast >= 1.0 or not reach[0] <= contrast <= reach[1]:
+        raise ConfigError(
+            f"--density-contrast {contrast:g}: this many images in this region reach "
+            f"{max(reach[0], 1.0):.3g} to {reach[1]:.3g} (images per km² in the towns over "
+            "the countryside); choose one in that range, or more images"
+        )
+    for _ in range(60):  # bisection: the contrast grows with the urban share
+        mid = (lo + hi) / 2
+        if density_contrast(n_points, extent_m, mid) < contrast:
+            lo = mid
+        else:
+            hi = mid
+    return hi
 
 
 def _check_fits(sizes: list[int], extent_m: float) -> None:
@@ -213,12 +248,14 @@ def _rural_roads(
     return roads, np.concatenate(xys), np.concatenate(bearings)
 
 
-def make_layout(seed: int, n_points: int, extent_m: float | None = None) -> Layout:
+def make_layout(
+    seed: int, n_points: int, extent_m: float | None = None, urban_share: float = URBAN_SHARE
+) -> Layout:
     """The road network and exactly `n_points` sample points, deterministic in `seed`."""
     if n_points < 1:
         raise ConfigError("the world needs at least one sample point (one image)")
-    sizes, n_rural = _split_urban(n_points)
-    extent = default_extent_m(n_points) if extent_m is None else float(extent_m)
+    sizes, n_rural = _split_urban(n_points, urban_share)
+    extent = default_extent_m(n_points, urban_share) if extent_m is None else float(extent_m)
     _check_fits(sizes, extent)
     rng = np.random.default_rng([seed, 0x1A40])
     cores = _place_cores(rng, sizes, extent)

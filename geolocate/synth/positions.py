@@ -17,7 +17,14 @@ from numpy.typing import NDArray
 
 from geolocate.errors import ConfigError
 from geolocate.synth.geo import check_extent, check_origin, to_latlon
-from geolocate.synth.layout import HEADINGS, Layout, make_layout, points_needed
+from geolocate.synth.layout import (
+    HEADINGS,
+    URBAN_SHARE,
+    Layout,
+    make_layout,
+    points_needed,
+    urban_share_for,
+)
 
 CHUNK_POINTS = 50_000
 HEADER = "path,lat,lon,heading\n"
@@ -98,12 +105,17 @@ def write_positions(
     origin: tuple[float, float] = (55.7047, 13.1910),
     extent_km: float | None = None,
     on_progress: Callable[[int], None] | None = None,
+    density_contrast: float | None = None,
 ) -> Layout:
     """Write `count` rows `path,lat,lon,heading`; returns the layout they lie on."""
     validate(count, origin, extent_km)
-    layout = make_layout(
-        seed, points_needed(count), None if extent_km is None else extent_km * 1000
+    extent = None if extent_km is None else extent_km * 1000
+    share = (
+        URBAN_SHARE
+        if density_contrast is None
+        else urban_share_for(density_contrast, points_needed(count), extent)
     )
+    layout = make_layout(seed, points_needed(count), extent, share)
     tmp = out.with_name(out.name + ".part")
     with tmp.open("w", encoding="ascii", newline="") as fh:
         fh.write(HEADER)

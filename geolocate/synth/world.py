@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from geolocate.synth.geo import to_latlon
-from geolocate.synth.layout import STREET_SPACING_M, Layout, make_layout
+from geolocate.synth.layout import STREET_SPACING_M, URBAN_SHARE, Layout, make_layout
 
 STREET_HALF_WIDTH_M = 7.0  # centreline to building front: carriageway and pavement
 BLOCK_DEPTH_M = 12.0
@@ -253,10 +253,14 @@ def _rural_houses(rng: np.random.Generator, layout: Layout, walls: _Walls) -> No
 
 
 def make_world(
-    seed: int, n_points: int, extent_m: float | None, origin: tuple[float, float]
+    seed: int,
+    n_points: int,
+    extent_m: float | None,
+    origin: tuple[float, float],
+    urban_share: float = URBAN_SHARE,
 ) -> World:
     """Layout plus buildings; a pure function of its arguments."""
-    layout = make_layout(seed, n_points, extent_m)
+    layout = make_layout(seed, n_points, extent_m, urban_share)
     rng = np.random.default_rng([seed, 0xB11D])
     walls = _Walls()
     _urban_blocks(rng, layout, walls)
