@@ -26,9 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, text
-
 from schemes_report import write_outputs, write_results  # bench/ is the script's folder
+from sqlalchemy import Engine, text
 
 from geolocate.cells import build_dynamic
 from geolocate.config import Settings
