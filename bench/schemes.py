@@ -41,6 +41,7 @@ from geolocate.index.flann import IndexParams
 from geolocate.ingest import catalogue
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.parallel import counted_task, progress_bar
+from geolocate.query.pipeline import QueryOptions
 
 ORIGIN = (55.7047, 13.1910)
 PROGRESS = sys.stdout.isatty()
@@ -254,6 +255,9 @@ def evaluate_all(
             seed=args.seed,
             workers=args.workers,
             cell_set_id=spec.set_id,
+            # every query without a prior visits every cell: the whole set must stay loaded,
+            # or the LRU cache reloads it for each query
+            query=QueryOptions(memory_budget=args.memory_budget_mb << 20),
         )
         with progress_bar(PROGRESS) as progress:
             advance, on_start = counted_task(progress, "localizing queries")
@@ -297,6 +301,18 @@ def main() -> None:
     parser.add_argument("--data-dir", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--fresh", action="store_true", help="evaluate again even if stored")
+    parser.add_argument(
+        "--memory-budget-mb",
+        type=int,
+        default=6144,
+        help="index cache of each query process; must hold one whole cell set (~4.4 GiB "
+        "at 10,000 images)",
+    )
+    parser.add_argument(
+        "--prepare-only",
+        action="store_true",
+        help="stop after the cell sets and indexes (the evaluations run on the next call)",
+    )
     args = parser.parse_args()
 
     settings = Settings(data_dir=args.data_dir) if args.data_dir else Settings()
@@ -326,6 +342,9 @@ def main() -> None:
         engine, data_dir, collection, ["dynamic", "fixed", "single"], workers=args.workers, note=say
     )
     steps.done("fixed and single sets + indexes", reused=all(s.reused for s in chosen[1:]))
+    if args.prepare_only:
+        say("prepared; the evaluations run when called without --prepare-only")
+        return
     by_scheme = {s.scheme: s for s in chosen}
     columns = [
         (f"dynamic {n_maxes[0]}", "dynamic", dyn[n_maxes[0]]),

@@ -93,7 +93,7 @@ def recall_difference_plot(
         (line,) = ax.plot(ks, est, marker="o", markersize=3, label=f"{other.name} - {base.name}")
         ax.fill_between(ks, low, high, color=line.get_color(), alpha=0.18, linewidth=0)
     ax.axhline(0, color="black", linewidth=0.8)
-    ax.set_xlim(1, MAX_K)
+    plots.k_axis(ax, MAX_K)
     ax.set_xlabel("top k images considered")
     ax.set_ylabel(f"difference in % within {within_m:g} m (points)")
     ax.grid(alpha=0.3)

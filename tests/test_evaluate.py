@@ -6,12 +6,13 @@ import re
 from pathlib import Path
 
 import numpy as np
-from flow import cli, prepared
+from flow import cli, prepared, runner
 from photos import copy_photos, shared_data
 from PIL import Image
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
+from geolocate.cli import app
 from geolocate.evaluate.metrics import Hit, Outcome, coverage_curve, metres, precision_at, recall_at
 from geolocate.evaluate.runner import simulated_prior
 from geolocate.evaluate.truth import QueryCase, load_queries
@@ -132,6 +133,50 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
     assert compared.exit_code == 0, compared.output
     assert "truth:30" in compared.stdout and "tight" in compared.stdout
     assert "within 5 m @1" in compared.stdout and "within 80 m @1" in compared.stdout
+    assert_compare_shows_paired_differences(
+        db_url, tmp_path, summary["run"], json.loads(parallel.stdout)["run"], with_prior["run"]
+    )
+
+
+def assert_compare_shows_paired_differences(
+    db_url: URL, data: Path, first: int, same: int, prior: int
+) -> None:
+    """--compare A B C: B - A and C - A beside the runs, with their paired intervals.
+
+    B gave the same answers as A (two query processes), so every difference is 0 with a
+    zero-width interval: "no significant difference". C has another --within (80 m), so
+    only the measures named alike in both (errors, answered) are differenced.
+    """
+    listed = cli(db_url, data, "evaluate", "--compare", str(first), str(same), str(prior), "--json")
+    assert listed.exit_code == 0, listed.output
+    a, b, c = json.loads(listed.stdout)
+    assert "difference" not in a
+    assert b["difference"]["shared_queries"] == 14 and b["difference"]["only_other"] == 0
+    for name, d in b["difference"]["measures"].items():
+        assert (d["estimate"], d["low"], d["high"], d["significant"]) == (0, 0, 0, False), name
+    assert "within 5 m @1" in b["difference"]["measures"]
+    assert "within 5 m @1" not in c["difference"]["measures"]
+    assert "error median" in c["difference"]["measures"]
+    assert c["difference"]["measures"]["error median"]["unit"] == "m"
+    assert a["intervals"]["recall"]["1"][0] <= a["recall"]["1"] <= a["intervals"]["recall"]["1"][1]
+
+    table = runner.invoke(  # a wide terminal, so that no cell wraps
+        app,
+        ["--database-url", db_url.render_as_string(hide_password=False), "--data-dir", str(data),
+         "evaluate", "--compare", str(first), str(same)],
+        env={"COLUMNS": "300"},
+    )  # fmt: skip
+    assert table.exit_code == 0, table.output
+    assert f"run {same} - run {first}" in table.stdout
+    # the runs' own table, then the table of differences under it
+    runs_row, diff_row = [line for line in table.stdout.splitlines() if "within 5 m @1 " in line]
+    assert runs_row.count("% [") == 2
+    assert "+0.0 pts [+0.0, +0.0] no significant difference" in diff_row
+    assert "[low, high]: 95% Wilson interval" in table.stdout
+    assert "paired bootstrap" in table.stdout
+
+    alone = cli(db_url, data, "evaluate", "--compare", str(first))
+    assert alone.exit_code == 2 and "two or more run ids" in alone.output
 
 
 def test_folder_of_photos_uses_exif_and_skips_photos_without_gps(tmp_path: Path) -> None:

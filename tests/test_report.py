@@ -16,6 +16,7 @@ from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
 from geolocate.evaluate import runs
+from geolocate.evaluate.intervals import wilson
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.report import pick_examples
 from geolocate.ingest.pipeline import IngestOptions, ingest
@@ -154,11 +155,16 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
 
     # The summary table shows the stored summary.
     values = {r[0]: r[1] for r in page.rows if len(r) == 2}
-    assert values["within 80 m @1"] == f"{100 * stored.summary.recall[1]:.1f}%"
+    # Each share with its 95% Wilson interval over its queries (14 here).
+    at1 = stored.summary.recall[1]
+    low, high = (100 * v for v in wilson(round(14 * at1), 14).as_list())  # type: ignore[union-attr]
+    assert values["within 80 m @1"] == f"{100 * at1:.1f}% [{low:.1f}, {high:.1f}]"
     assert values["queries"] == "14 (1 failed)"
     assert stored.summary.precision is not None
     assert values["queries with known matches"] == "14"
-    assert values["precision@1"] == f"{100 * stored.summary.precision[1]:.1f}%"
+    p1 = stored.summary.precision[1]
+    assert values["precision@1"].startswith(f"{100 * p1:.1f}% [")
+    assert "95% Wilson interval" in source
 
     # Every image is an embedded, valid, non-empty PNG: three plots and six drawings.
     sections = [s for s, _ in page.images]

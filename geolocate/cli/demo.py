@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from geolocate.cli.context import settings_of
 from geolocate.database import open_catalogue
@@ -107,7 +107,10 @@ def demo(
     rows = {
         label: dict(summary_rows(Summary.from_dict(s))) for label, s in result.summaries.items()
     }
-    table = Table("measure", *[f"{label} (run {result.runs[label]})" for label in labels])
+    table = Table(
+        Column("measure", no_wrap=True),
+        *[f"{label} (run {result.runs[label]})" for label in labels],
+    )
     for measure in rows[labels[0]]:
         table.add_row(measure, *[rows[label].get(measure, "-") for label in labels])
     out.print(table)

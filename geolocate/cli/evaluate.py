@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
@@ -218,11 +218,11 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
         return
     for item in job.skipped:
         out.print(f"skipped: {item}")
-    table = Table("measure", "value", title=f"evaluation run {job.run_id}")
+    table = Table(Column("measure", no_wrap=True), "value", title=f"evaluation run {job.run_id}")
     for name, value in summary_rows(summary):
         table.add_row(name, value)
     out.print(table)
-    out.print(INTERVAL_NOTE)
+    out.print(INTERVAL_NOTE, markup=False)
     if job.evaluation.ablation:
         ablation = Table("stage", *[f"@{k}" for k in summary.ks], "precision@1", title="ablation")
         for row in ablation_rows(job.evaluation.ablation, summary.ks, summary):
@@ -291,13 +291,10 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
             )
         )
         return
-    titles, cells, notes = paired.difference_columns(comparisons)
     table = Table(
-        "measure",
+        Column("measure", no_wrap=True),
         *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored],
-        *titles,
     )
-    blank = [""] * len(titles)
     params = ["collection", "prior", "within_m", "queries", "code"]
     for name in params:
         values = []
@@ -308,11 +305,13 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
                 values.append(r.code_version)
             else:
                 values.append(str(r.params.get(name, "")))
-        table.add_row(name, *values, *blank)
+        table.add_row(name, *values)
     per_run = [dict(summary_rows(r.summary)) for r in stored]
     measures = list(dict.fromkeys(m for rows in per_run for m in rows))
     for m in measures:
-        table.add_row(m, *[rows.get(m, "-") for rows in per_run], *cells.get(m, blank))
+        table.add_row(m, *[rows.get(m, "-") for rows in per_run])
     out.print(table)
-    for line in notes:
-        out.print(f"note: {line}")
+    out.print(INTERVAL_NOTE, markup=False)
+    out.print(paired.difference_table(comparisons, measures))
+    for line in paired.difference_columns(comparisons)[2]:
+        out.print(f"note: {line}", markup=False)

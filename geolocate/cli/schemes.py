@@ -5,7 +5,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 from sqlalchemy import Engine
 
 from geolocate.evaluate import paired
@@ -67,16 +67,19 @@ def evaluate_schemes(
         return
     for line in report.notes:
         err.print(f"note: {line}")
-    titles, cells, notes = paired.difference_columns(comparisons)
     table = Table(
-        "measure", *[r.scheme for r in report.runs], *titles, title=f"schemes on {collection}"
+        Column("measure", no_wrap=True),
+        *[r.scheme for r in report.runs],
+        title=f"schemes on {collection}",
     )
-    blank = [""] * len(titles)
-    for measure, values in api.comparison_rows(report):
-        table.add_row(measure, *values, *cells.get(measure, blank))
+    rows = api.comparison_rows(report)
+    for measure, values in rows:
+        table.add_row(measure, *values)
     out.print(table)
-    for line in notes:
-        out.print(f"note: {line}")
+    if comparisons:
+        out.print(paired.difference_table(comparisons, [m for m, _ in rows]))
+        for line in paired.difference_columns(comparisons)[2]:
+            out.print(f"note: {line}", markup=False)
     for r in report.runs:
         out.print(f"{r.scheme}: run {r.job.run_id} ({r.label}), files in {r.job.out_dir}")
     for f in report.plots:

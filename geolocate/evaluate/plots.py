@@ -57,6 +57,15 @@ def _curve(ax: Any, x: list[float], shares: list[float], n: int, label: str, **s
     ax.fill_between(x, low, high, color=line.get_color(), alpha=BAND_ALPHA, linewidth=0)
 
 
+def k_axis(ax: Any, max_k: int) -> None:
+    """k on a log scale: the ranks that matter most (1 to 10) get most of the width."""
+    ax.set_xscale("log")
+    ax.set_xlim(1, max_k)
+    ticks = [t for t in (1, 2, 5, 10, 20, 50, 100, 200, 500) if t <= max_k]
+    ax.set_xticks(ticks, [str(t) for t in ticks])
+    ax.minorticks_off()
+
+
 def _frame(ax: Any, title: str, xlabel: str, ylabel: str) -> None:
     ax.set_ylim(0, Y_TOP)
     ax.set_xlabel(xlabel)
@@ -84,7 +93,7 @@ def write_plots(
         _curve(
             ax, [float(k) for k in ks], shares, len(outcomes), f"{label}, {len(outcomes)} queries"
         )
-    ax.set_xlim(1, max_k)
+    k_axis(ax, max_k)
     _frame(
         ax,
         f"recall within {within_m:g} m against k",
@@ -100,7 +109,7 @@ def write_plots(
             n = sum(1 for o in outcomes if o.matches_known)
             shares = [precision_at(outcomes, k) or 0.0 for k in ks]
             _curve(ax, [float(k) for k in ks], shares, n, f"{label}, {n} queries")
-        ax.set_xlim(1, max_k)
+        k_axis(ax, max_k)
         _frame(
             ax,
             "precision@k",
