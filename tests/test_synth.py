@@ -7,6 +7,7 @@ minute on two cores.
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 import cv2
@@ -169,6 +170,27 @@ def test_image_density_differs_by_two_orders_of_magnitude(tmp_path: Path) -> Non
     c = np.sort(counts.ravel())[::-1]
     k = int(np.searchsorted(np.cumsum(c), 0.85 * c.sum())) + 1
     assert (c[:k].mean()) / (c[k:].mean()) > 50
+
+
+def test_density_contrast_is_a_parameter(tmp_path: Path) -> None:
+    """--density-contrast C: images per km² in the towns over the countryside come out at C."""
+    default = write_positions(tmp_path / "d.csv", 10_000, seed=4)
+    urban, rural = density_per_km2(default)
+    assert 150 < urban / rural < 220  # about 180 unless chosen
+    for contrast in (20.0, 2000.0):
+        layout = write_positions(tmp_path / "c.csv", 10_000, seed=4, density_contrast=contrast)
+        urban, rural = density_per_km2(layout)
+        assert urban / rural == pytest.approx(contrast, rel=0.1)
+    assert (~layout.urban).sum() < (~default.urban).sum() / 5  # 2000: a nearly empty country
+    # The CLI says it, and says when a contrast cannot be had with this many images.
+    result = run("synth", "positions", str(tmp_path / "p.csv"), "--count", "10000",
+                 "--density-contrast", "2000")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    found = re.search(r"images per km²: (\d+) urban, ([\d.]+) rural", result.output)
+    assert found is not None and 1800 < float(found[1]) / float(found[2]) < 2200
+    bad = run("synth", "city", str(tmp_path / "x"), "--images", "36", "--density-contrast", "1e6")
+    assert bad.exit_code == 2 and "--density-contrast 1e+06" in bad.output
+    assert len(bad.output.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
 
 
 def test_views_a_few_metres_apart_match_and_far_views_do_not() -> None:
