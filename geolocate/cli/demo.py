@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.progress import Reporter
@@ -104,7 +104,10 @@ def demo(
         typer.echo(json.dumps(result.as_dict()))
         return
     labels = list(result.summaries)
-    table = Table("measure", *[f"{label} (run {result.runs[label]})" for label in labels])
+    table = Table(
+        Column("measure", no_wrap=True),
+        *[f"{label} (run {result.runs[label]})" for label in labels],
+    )
     summaries = [Summary.from_dict(result.summaries[label]) for label in labels]
     for measure, values in side_by_side(summaries):
         table.add_row(measure, *values)

@@ -7,17 +7,17 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
 from geolocate.errors import ConfigError
-from geolocate.evaluate import runs
+from geolocate.evaluate import paired, runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.evaluate.tables import ablation_rows, pct, side_by_side, summary_rows
+from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, pct, side_by_side, summary_rows
 from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
@@ -93,8 +93,18 @@ def evaluate(
         bool, typer.Option("--list", help="List the stored runs (of --collection if given).")
     ] = False,
     compare: Annotated[
-        tuple[int, int] | None,
-        typer.Option("--compare", help="Show two stored runs side by side: --compare 3 4."),
+        bool,
+        typer.Option(
+            "--compare",
+            help="Show stored runs side by side, with the paired difference of each against "
+            "the first and its 95% interval: --compare 3 4 [5 ...].",
+        ),
+    ] = False,
+    run_ids: Annotated[
+        list[int] | None,
+        typer.Argument(
+            help="With --compare: the ids of the runs (`--list` shows them).", show_default=False
+        ),
     ] = None,
     schemes: Annotated[
         str | None,
@@ -122,7 +132,7 @@ def evaluate(
       geolocate evaluate -c city --queries /tmp/city/manifest.csv --plot plots/
       geolocate evaluate -c lund --queries ../shared/data/lund --prior truth:200 --json
       geolocate evaluate --list
-      geolocate evaluate --compare 3 4
+      geolocate evaluate --compare 3 4 5
       geolocate evaluate -c city --queries /tmp/city/manifest.csv --schemes dynamic,fixed,single
     """
     ws = Workspace.open(settings_of(ctx), collection)
@@ -133,12 +143,17 @@ def evaluate(
         with engine.connect() as conn:
             _print_list(runs.list_runs(conn, name), as_json)
         return
-    if compare is not None:
+    if compare or run_ids:
+        if not compare or len(run_ids or []) < 2:
+            raise ConfigError(
+                "give --compare and two or more run ids, e.g. --compare 3 4 "
+                "(`geolocate evaluate --list` shows them)"
+            )
         with engine.connect() as conn:
-            _print_compare([runs.load(conn, r) for r in compare], as_json)
+            _print_compare([runs.load(conn, r) for r in run_ids or []], as_json)
         return
     if queries is None:
-        raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN)")
+        raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN ...)")
     options = EvalOptions(
         within_m=within,
         ks=parse_ks(k),
@@ -217,13 +232,14 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
         return
     for item in job.skipped:
         out.print(f"skipped: {item}")
-    table = Table("measure", "value", title=f"evaluation run {job.run_id}")
+    table = Table(Column("measure", no_wrap=True), "value", title=f"evaluation run {job.run_id}")
     for name, value in summary_rows(summary):
         table.add_row(name, value)
     out.print(table)
+    out.print(INTERVAL_NOTE, markup=False)
     if job.evaluation.ablation:
         ablation = Table("stage", *[f"@{k}" for k in summary.ks], "precision@1", title="ablation")
-        for row in ablation_rows(job.evaluation.ablation, summary.ks):
+        for row in ablation_rows(job.evaluation.ablation, summary.ks, summary):
             ablation.add_row(*row)
         out.print(ablation)
     out.print(f"per-query CSV and summary in {job.out_dir}")
@@ -271,13 +287,27 @@ def _print_list(stored: list[runs.StoredRun], as_json: bool) -> None:
 
 
 def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
+    sides = [paired.Side(f"run {r.id}", r.outcomes, r.summary) for r in stored]
+    comparisons = paired.compare_all(sides)
     if as_json:
+        against = {c.other: c.as_dict() for c in comparisons}
         typer.echo(
-            json.dumps([{"run": r.id, "params": r.params, **r.summary.as_dict()} for r in stored])
+            json.dumps(
+                [
+                    {
+                        "run": r.id,
+                        "params": r.params,
+                        **r.summary.as_dict(),
+                        **({"difference": against[s.name]} if s.name in against else {}),
+                    }
+                    for r, s in zip(stored, sides, strict=True)
+                ]
+            )
         )
         return
     table = Table(
-        "measure", *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored]
+        Column("measure", no_wrap=True),
+        *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored],
     )
     params = ["collection", "prior", "within_m", "queries", "code"]
     for name in params:
@@ -290,6 +320,11 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
             else:
                 values.append(str(r.params.get(name, "")))
         table.add_row(name, *values)
-    for measure, values in side_by_side([r.summary for r in stored]):
+    rows = side_by_side([r.summary for r in stored])
+    for measure, values in rows:
         table.add_row(measure, *values)
     out.print(table)
+    out.print(INTERVAL_NOTE, markup=False)
+    out.print(paired.difference_table(comparisons, [m for m, _ in rows]))
+    for line in paired.difference_columns(comparisons)[2]:
+        out.print(f"note: {line}", markup=False)

@@ -5,9 +5,10 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from geolocate.cli.progress import Reporter
+from geolocate.evaluate import paired
 from geolocate.evaluate import schemes as api
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.evaluate.tables import comparison_rows
@@ -40,15 +41,35 @@ def run_schemes(
             plot_dir=plot_dir,
             overwrite=True,
         )
+    sides = [paired.Side(r.scheme, r.job.evaluation.outcomes, r.job.evaluation.summary)
+             for r in report.runs]  # fmt: skip
+    comparisons = paired.compare_all(sides)
     if as_json:
-        typer.echo(json.dumps(api.runs_json(report)))
+        against = {c.other: c.as_dict() for c in comparisons}
+        typer.echo(
+            json.dumps(
+                [
+                    {**run, **({"difference": against[s.name]} if s.name in against else {})}
+                    for run, s in zip(api.runs_json(report), sides, strict=True)
+                ]
+            )
+        )
         return
     for line in report.notes:
         err.print(f"note: {line}")
-    table = Table("measure", *[r.scheme for r in report.runs], title=f"schemes on {ws.collection}")
-    for measure, values in comparison_rows(report):
+    table = Table(
+        Column("measure", no_wrap=True),
+        *[r.scheme for r in report.runs],
+        title=f"schemes on {ws.collection}",
+    )
+    rows = comparison_rows(report)
+    for measure, values in rows:
         table.add_row(measure, *values)
     out.print(table)
+    if comparisons:
+        out.print(paired.difference_table(comparisons, [m for m, _ in rows]))
+        for line in paired.difference_columns(comparisons)[2]:
+            out.print(f"note: {line}", markup=False)
     for r in report.runs:
         out.print(f"{r.scheme}: run {r.job.run_id} ({r.label}), files in {r.job.out_dir}")
     for f in report.plots:
