@@ -43,12 +43,28 @@ class Settings(BaseSettings):
         description="Also listen on 127.0.0.1:PORT (password auth). Unset: Unix socket only.",
     )
 
+    dask_scheduler: str | None = Field(
+        default=None,
+        description="Run batch jobs on Dask: local:N (a LocalCluster of N one-thread worker "
+        "processes), tcp://HOST:PORT (a running scheduler), or cluster (the one "
+        "`geolocate cluster start` recorded in the data folder). Unset: the local process pool.",
+    )
+    dask_connect_timeout_s: float = Field(
+        default=10.0, gt=0, description="Seconds to wait for a Dask scheduler to answer."
+    )
+    worker_cache_mb: int = Field(
+        default=4096,
+        ge=1,
+        description="MB of loaded indexes a Dask worker keeps resident (least recently used "
+        "out first); read by workers started with --preload geolocate.distributed.worker.",
+    )
+
     @field_validator("data_dir", mode="after")
     @classmethod
     def _absolute(cls, value: Path) -> Path:
         return value.expanduser().absolute()
 
-    @field_validator("database_url", mode="before")
+    @field_validator("database_url", "dask_scheduler", mode="before")
     @classmethod
     def _empty_is_unset(cls, value: object) -> object:
         return None if value == "" else value

@@ -78,3 +78,15 @@ class CellBuildBusy(GeolocateError):
 
 class NotReady(GeolocateError):
     """An earlier step of the flow (ingest, cells, index) has not run yet; says which."""
+
+
+class ClusterError(GeolocateError):
+    """The Dask cluster cannot run the job: no scheduler, no workers, or a worker unfit."""
+
+
+class SchedulerUnreachable(ClusterError):
+    """The Dask scheduler does not answer (or stopped answering mid-job); names its address."""
+
+
+class WorkerSetupError(ClusterError):
+    """A Dask worker cannot see the data folder or the database; names the worker and what."""

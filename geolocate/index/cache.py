@@ -41,5 +41,9 @@ class IndexCache:
         for key in list(self._items):
             self.discard(key)
 
+    def items(self) -> list[tuple[Hashable, LoadedIndex]]:
+        """The resident indexes, least recently used first."""
+        return list(self._items.items())
+
     def __len__(self) -> int:
         return len(self._items)

@@ -37,6 +37,27 @@ class CorruptIndex(GeolocateError):
     """An index folder is missing, damaged, or does not match its catalogue manifest."""
 
 
+class IndexNotPortable(GeolocateError, TypeError):
+    """A loaded index was about to be pickled (a task argument or result, a queue)."""
+
+
+def _refuse_pickle(what: str) -> IndexNotPortable:
+    # A pyflann FLANN object pickles without error and then segfaults in the process that
+    # unpickles it (its trees are a C pointer). Send the folder and manifest instead and
+    # load on the worker (geolocate.distributed.worker keeps a cache of loaded indexes).
+    return IndexNotPortable(
+        f"{what} cannot leave the process that loaded it: pass its folder and manifest "
+        "and load it where it is searched"
+    )
+
+
+class _ProcessLocalFLANN(pyflann.FLANN):  # type: ignore[misc]
+    """pyflann's FLANN, refusing to be pickled."""
+
+    def __reduce__(self) -> tuple[object, ...]:
+        raise _refuse_pickle("a FLANN index")
+
+
 @dataclass(frozen=True)
 class IndexParams:
     trees: int = 4
@@ -94,7 +115,7 @@ def build(
     try:
         np.save(tmp / "desc.npy", np.ascontiguousarray(desc), allow_pickle=False)
         np.save(tmp / "rows.npy", rows, allow_pickle=False)
-        flann = pyflann.FLANN()
+        flann = _ProcessLocalFLANN()
         flann.build_index(desc, algorithm="kdtree", trees=params.trees, random_seed=params.seed)
         flann.save_index(str(tmp / "flann.idx").encode())  # pyflann passes c_char_p: bytes
         flann.delete_index()
@@ -141,11 +162,14 @@ class LoadedIndex:
         self.rows = np.load(folder / "rows.npy", allow_pickle=False)
         if self.desc.shape != (expected.n_features, 128) or len(self.rows) != len(self.desc):
             raise CorruptIndex(f"index in {folder} holds {self.desc.shape}, not its manifest's")
-        self._flann = pyflann.FLANN()
+        self._flann = _ProcessLocalFLANN()
         self._flann.load_index(str(folder / "flann.idx").encode(), self.desc)
 
     def __len__(self) -> int:
         return len(self.rows)
+
+    def __reduce__(self) -> tuple[object, ...]:
+        raise _refuse_pickle(f"the loaded index of {self.folder}")
 
     def search(self, queries: np.ndarray, k: int, checks: int) -> tuple[np.ndarray, np.ndarray]:
         """k approximate nearest neighbours: row indices and *squared* L2 distances."""

@@ -1,0 +1,197 @@
+"""The Dask engine: connect (or start a LocalCluster), check the workers, map with retries.
+
+Connecting registers the worker plugin (one-thread OpenCV, the index cache) and asks every
+worker to check that it sees the data folder (and the database for jobs that write the
+catalogue). A worker dying mid-task is Dask's business: the scheduler re-runs the task
+elsewhere (placement is a preference, ``allow_other_workers=True``, never a hard
+restriction: dask/distributed#7346); the executor reads the scheduler's ``remove-worker``
+events afterwards and lists which tasks were re-run, so the output can say so.
+"""
+
+import logging
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import CancelledError
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from distributed import Client, LocalCluster, as_completed
+
+from geolocate.distributed.executor import Retry
+from geolocate.distributed.site import Site, check_site
+from geolocate.distributed.worker import PLUGIN_NAME, GeolocatePlugin
+from geolocate.errors import ClusterError, ConfigError, SchedulerUnreachable, WorkerSetupError
+
+T = TypeVar("T")
+R = TypeVar("R")
+DEFAULT_CACHE_BYTES = 4096 << 20
+
+
+def parse_scheduler(spec: str) -> tuple[str, int | str]:
+    """('local', N) | ('address', 'tcp://...') | ('cluster', '') from a --scheduler value."""
+    if spec.startswith("local:"):
+        try:
+            n = int(spec.split(":", 1)[1])
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ConfigError(f"--scheduler {spec!r}: expected local:N with N >= 1 workers")
+        return "local", n
+    if spec == "cluster":
+        return "cluster", ""
+    if "://" in spec:
+        return "address", spec
+    if ":" in spec:  # host:port
+        return "address", f"tcp://{spec}"
+    raise ConfigError(
+        f"--scheduler {spec!r}: expected local:N, tcp://HOST:PORT, or cluster "
+        "(the one `geolocate cluster start` runs)"
+    )
+
+
+def connect(address: str, timeout_s: float) -> Client:
+    """A client on a running scheduler, or one SchedulerUnreachable naming the address."""
+    try:
+        return Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SchedulerUnreachable(
+            f"cannot reach the Dask scheduler at {address} ({reason}): start it "
+            "(`geolocate cluster start`, or `dask scheduler` there) or fix --scheduler / "
+            "GEOLOCATE_DASK_SCHEDULER"
+        ) from None
+
+
+def _probe(site: Site, need_database: bool, dask_worker: Any) -> None:
+    check_site(site, str(dask_worker.address), need_database)
+
+
+def prepare(client: Client, site: Site, need_database: bool, timeout_s: float) -> None:
+    """Plugin on every worker (now and later), then every worker checks the site."""
+    address = client.scheduler.address
+    try:
+        client.wait_for_workers(1, timeout=timeout_s)
+    except TimeoutError:
+        raise ClusterError(
+            f"the Dask scheduler at {address} has no workers: start some with `dask worker "
+            f"{address} --nthreads 1 --preload geolocate.distributed.worker`"
+        ) from None
+    client.register_plugin(GeolocatePlugin(DEFAULT_CACHE_BYTES), name=PLUGIN_NAME)
+    answers = client.run(_probe, site, need_database, on_error="return")
+    failed = [exc for exc in answers.values() if isinstance(exc, BaseException)]
+    if failed:
+        first = failed[0]
+        more = f" (and {len(failed) - 1} more workers)" if len(failed) > 1 else ""
+        if isinstance(first, WorkerSetupError):
+            raise WorkerSetupError(f"{first}{more}")
+        raise ClusterError(f"a worker failed its setup check: {first}{more}")
+
+
+@dataclass
+class DaskExecutor:
+    client: Client
+    address: str
+    description: str
+    retries: list[Retry] = field(default_factory=list)
+
+    def workers(self) -> list[str]:
+        info = self.client.scheduler_info(n_workers=-1)["workers"]
+        return sorted(info)
+
+    def map(
+        self,
+        fn: Callable[..., R],
+        items: Iterable[T],
+        *args: Any,
+        label: Callable[[T], str] = str,
+        prefer: Callable[[T], Sequence[str]] | None = None,
+    ) -> Iterator[R]:
+        token = uuid.uuid4().hex[:8]
+        name = getattr(fn, "__name__", "task").strip("_")
+        futures = []
+        labels: dict[str, str] = {}
+        for i, item in enumerate(items):
+            key = f"{name}-{i}-{token}"
+            placement: dict[str, Any] = {}
+            wanted = list(prefer(item)) if prefer is not None else []
+            if wanted:
+                placement = {"workers": wanted, "allow_other_workers": True}
+            futures.append(self.client.submit(fn, item, *args, key=key, pure=False, **placement))
+            labels[key] = label(item)
+        done = 0
+        try:
+            for future in as_completed(futures, loop=self.client.loop):
+                try:
+                    result = future.result()
+                except CancelledError:
+                    raise self._lost(done, len(futures)) from None
+                except OSError as exc:
+                    if self.client.status not in ("running", "connecting"):
+                        raise self._lost(done, len(futures)) from None
+                    raise exc
+                done += 1
+                future.release()
+                yield result
+        finally:
+            self._note_retries(labels)
+            for future in futures:
+                if not future.done():
+                    future.cancel()
+
+    def _lost(self, done: int, total: int) -> SchedulerUnreachable:
+        return SchedulerUnreachable(
+            f"lost the Dask scheduler at {self.address} after {done} of {total} tasks: the job "
+            "is incomplete (run it again: finished items are kept)"
+        )
+
+    def _note_retries(self, labels: dict[str, str]) -> None:
+        with suppress(Exception):  # a gone scheduler has no events to tell
+            for _when, msg in self.client.get_events("all"):
+                if not isinstance(msg, dict) or msg.get("action") != "remove-worker":
+                    continue
+                if msg.get("expected"):
+                    continue
+                for key in sorted(map(str, msg.get("processing-tasks", ()))):
+                    if key in labels:
+                        retry = Retry(labels[key], str(msg.get("worker", "?")))
+                        if retry not in self.retries:
+                            self.retries.append(retry)
+
+
+@contextmanager
+def dask_executor(
+    spec: str, site: Site, need_database: bool, timeout_s: float
+) -> Iterator[DaskExecutor]:
+    kind, value = parse_scheduler(spec)
+    cluster: LocalCluster | None = None
+    if kind == "local":
+        cluster = LocalCluster(
+            n_workers=int(value),
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+        address = str(cluster.scheduler_address)
+        description = f"Dask LocalCluster ({value} workers, {address})"
+    elif kind == "cluster":
+        from geolocate.distributed.cluster import recorded_address
+
+        address = recorded_address(site.path)
+        description = f"Dask cluster of `geolocate cluster start` ({address})"
+    else:
+        address = str(value)
+        description = f"Dask scheduler {address}"
+    try:
+        client = Client(cluster, set_as_default=False) if cluster else connect(address, timeout_s)
+        try:
+            prepare(client, site, need_database, timeout_s)
+            yield DaskExecutor(client, address, description)
+        finally:
+            with suppress(Exception):
+                client.close()
+    finally:
+        if cluster is not None:
+            with suppress(Exception):
+                cluster.close()
