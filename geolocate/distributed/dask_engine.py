@@ -69,7 +69,7 @@ def _probe(site: Site, need_database: bool, dask_worker: Any) -> None:
 
 def prepare(client: Client, site: Site, need_database: bool, timeout_s: float) -> None:
     """Plugin on every worker (now and later), then every worker checks the site."""
-    address = client.scheduler.address
+    address = str(client.scheduler_info().get("address", "?"))
     try:
         client.wait_for_workers(1, timeout=timeout_s)
     except TimeoutError:

@@ -66,7 +66,9 @@ def _split(points: np.ndarray, how: str, rng: np.random.Generator) -> tuple[int,
     return dim, float(np.clip(np.floor(centre) + 0.5, -0.5, 255.5))
 
 
-def build_top_tree(sample: np.ndarray, n_leaves: int, split: str = "median", seed: int = 1) -> TopTree:
+def build_top_tree(
+    sample: np.ndarray, n_leaves: int, split: str = "median", seed: int = 1
+) -> TopTree:
     """A top tree with ``n_leaves`` leaves over ``sample`` ((n, 128) uint8 descriptors)."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
@@ -88,8 +90,8 @@ def build_top_tree(sample: np.ndarray, n_leaves: int, split: str = "median", see
         pending.append((points[~left], (here, 1)))
         leaves += 1
     table = np.zeros(len(nodes), NODE_DTYPE)
-    for i, (dim, val, left_, right_) in enumerate(nodes):
-        table[i] = (dim, val, left_, right_)
+    for i, node in enumerate(nodes):
+        table[i] = tuple(node)
     _number_leaves(table)
     return TopTree(table)
 

@@ -82,7 +82,7 @@ def _state_of(worker: Worker, cache_bytes: int) -> WorkerState:
     return found
 
 
-class GeolocatePlugin(WorkerPlugin):  # type: ignore[misc]
+class GeolocatePlugin(WorkerPlugin):
     """Sets OpenCV to one thread (workers are processes) and creates the worker's state."""
 
     idempotent = True
@@ -108,8 +108,14 @@ def resident_report(dask_worker: Worker) -> dict[str, Any]:
     """What this worker holds resident (for ``client.run``, which passes the worker in)."""
     found = _STATES.get(dask_worker)
     if found is None:
-        return {"pid": os.getpid(), "indexes": [], "resident_bytes": 0, "cache_bytes": 0,
-                "loads": 0, "hits": 0}
+        return {
+            "pid": os.getpid(),
+            "indexes": [],
+            "resident_bytes": 0,
+            "cache_bytes": 0,
+            "loads": 0,
+            "hits": 0,
+        }
     return found.report()
 
 
