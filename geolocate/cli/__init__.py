@@ -36,6 +36,7 @@ app = typer.Typer(
     "  geolocate features extract -c lund  features for images registered without\n"
     "  geolocate cells build -c lund       split a collection into circular cells\n"
     "  geolocate index build -c lund       a FLANN index per cell\n"
+    "  geolocate cluster start -j 2        a local Dask cluster for builds and searches\n"
     "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
     "  geolocate evaluate -c lund -q DIR   recall within 80 m @k on known positions\n"
     "  geolocate report 3 --out DIR        an HTML page of evaluation run 3\n"
@@ -86,6 +87,7 @@ def root(
 
 
 from geolocate.cli import cells as _cells  # noqa: E402
+from geolocate.cli import cluster as _cluster  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import demo as _demo  # noqa: E402
 from geolocate.cli import evaluate as _evaluate  # noqa: E402
@@ -99,6 +101,7 @@ app.command("ingest")(_ingest.ingest)
 app.add_typer(_ingest.features_app, name="features")
 app.add_typer(_cells.app, name="cells")
 app.add_typer(_query.index_app, name="index")
+app.add_typer(_cluster.app, name="cluster")
 app.command("query")(_query.query)
 app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)

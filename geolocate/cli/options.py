@@ -15,3 +15,13 @@ MinConfidence = Annotated[
 MemoryBudget = Annotated[
     int, typer.Option("--memory-budget", help="MB of cell indexes kept loaded.", min=1)
 ]
+Scheduler = Annotated[
+    str | None,
+    typer.Option(
+        "--scheduler",
+        help="Run on Dask: local:N (a LocalCluster of N one-thread workers), "
+        "tcp://HOST:PORT, or cluster (the one `geolocate cluster start` runs). "
+        "Default: GEOLOCATE_DASK_SCHEDULER, else the local process pool.",
+        show_default=False,
+    ),
+]

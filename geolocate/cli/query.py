@@ -10,8 +10,17 @@ from rich.console import Console
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
-from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
+from geolocate.cli.options import (
+    Checks,
+    Collection,
+    MaxDist,
+    MemoryBudget,
+    MinConfidence,
+    Scheduler,
+)
+from geolocate.cli.partitions import build_partitions, executor_for, say_retries
 from geolocate.database import open_catalogue
+from geolocate.distributed.partitions import PartitionSpec
 from geolocate.errors import ConfigError, GeolocateError, RejectedItem
 from geolocate.index import build as index_build
 from geolocate.index.flann import IndexParams
@@ -45,6 +54,25 @@ def build(
         int, typer.Option("--workers", "-j", help="Cells built at once (0: all cores).", min=0)
     ] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    placement: Annotated[
+        str, typer.Option("--placement", help="cells (one index per cell), ikdt or dkdt.")
+    ] = "cells",
+    leaves: Annotated[
+        int, typer.Option("--leaves", "-m", help="ikdt/dkdt: partitions M.", min=1)
+    ] = 4,
+    split: Annotated[str, typer.Option("--split", help="dkdt: median or mean.")] = "median",
+    skip: Annotated[
+        int, typer.Option("--skip", help="dkdt: top tree from 1 feature in K.", min=1)
+    ] = 10,
+    seed: Annotated[int, typer.Option("--seed", help="dkdt: split dimension draws.")] = 1,
+    cell_set: Annotated[
+        int | None,
+        typer.Option("--cell-set", help="ikdt/dkdt: the images of this cell set (default: all)."),
+    ] = None,
+    fresh: Annotated[
+        bool, typer.Option("--fresh", help="ikdt/dkdt: a new set even if one is built.")
+    ] = False,
+    scheduler: Scheduler = None,
 ) -> None:
     """Build the FLANN index of every cell whose index is missing, stale or damaged.
 
@@ -52,9 +80,22 @@ def build(
     (checked against its manifest) is rebuilt, never used. A build killed midway leaves the
     previous index in service. Each cell's workers hold its descriptors in memory.
 
+    --placement ikdt|dkdt builds a partition set instead (the kd-tree paper): the images
+    split into M partitions by image id mod M (ikdt), or by the leaves of a top tree (dkdt),
+    one FLANN forest per partition. --scheduler runs the builds on Dask.
+
     Example: geolocate index build --collection lund --workers 2
+
+    Example: geolocate index build -c lund --placement dkdt --leaves 8 --scheduler local:2
     """
     settings = settings_of(ctx)
+    if placement not in ("cells", "ikdt", "dkdt"):
+        raise ConfigError(f"--placement {placement!r}: expected cells, ikdt or dkdt")
+    n_workers = workers or os.cpu_count() or 1
+    if placement != "cells":
+        spec = PartitionSpec(placement, leaves, cell_set, skip, split, seed, IndexParams(trees))
+        build_partitions(settings, collection, spec, scheduler, n_workers, fresh, as_json)
+        return
     engine = open_catalogue(settings)
     with engine.connect() as conn:
         col = catalogue.require_collection(conn, collection)
@@ -71,13 +112,16 @@ def build(
     params = IndexParams(trees=trees)
     todo = index_build.plan(engine, settings.data_dir, col.id, which, params)
     results = []
-    with progress_bar(not as_json) as progress:
+    url = engine.url.render_as_string(hide_password=False)
+    _site, opened = executor_for(settings, scheduler, n_workers, url, need_db=True)
+    with opened as executor, progress_bar(not as_json) as progress:
         task = progress.add_task("building indexes", total=len(todo))
         for result in index_build.build_many(
-            engine, settings.data_dir, col.id, todo, params, workers or os.cpu_count() or 1
+            engine, settings.data_dir, col.id, todo, params, n_workers, executor
         ):
             results.append(result)
             progress.advance(task)
+        say_retries(executor)
     if as_json:
         typer.echo(json.dumps([r.__dict__ for r in results]))
         return

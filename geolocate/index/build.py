@@ -14,6 +14,7 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sqlalchemy import Connection, Engine, text
 
@@ -30,6 +31,9 @@ from geolocate.index.flann import (
 from geolocate.index.flann import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool
+
+if TYPE_CHECKING:
+    from geolocate.distributed.executor import Executor
 
 BUILD_LOCK_CLASS = 0x696478  # 'idx': pg_try_advisory_lock(class, cell id)
 
@@ -247,8 +251,15 @@ def build_many(
     todo: list[tuple[int, str]],
     params: IndexParams,
     workers: int,
+    executor: "Executor | None" = None,
 ) -> Iterator[BuildResult]:
+    """Build the cells of ``todo``: on ``executor`` (e.g. Dask) if given, else a local pool."""
     url = engine.url.render_as_string(hide_password=False)
+    if executor is not None:
+        yield from executor.map(
+            _build_task, todo, url, data_dir, collection_id, params, label=lambda t: f"cell {t[0]}"
+        )
+        return
     with Pool(workers) as pool:
         yield from pool.map(_build_task, todo, url, data_dir, collection_id, params)
 
