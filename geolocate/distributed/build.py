@@ -15,6 +15,7 @@ against its manifest), never a duplicate. A damaged top tree is rebuilt from the
 sample (same bytes, so the leaves stay valid).
 """
 
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -105,11 +106,16 @@ def _damage(data_dir: Path, ref: parts.IndexRef) -> str | None:
 
 def _remove_leftovers(folder: Path) -> None:
     """Temporary folders of builds killed before their rename (never in service)."""
-    import shutil
-
     if folder.is_dir():
         for tmp in folder.glob("*.tmp"):
             shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink()
+
+
+def _remove_unlisted(data_dir: Path, folder: Path, in_service: set[str]) -> None:
+    """Partition folders no row points to: a killed task's work, re-done by its retry."""
+    for part in folder.glob("part-*"):
+        if part.is_dir() and str(part.relative_to(data_dir)) not in in_service:
+            shutil.rmtree(part, ignore_errors=True)
 
 
 def _top_tree(
@@ -199,6 +205,8 @@ def build_partition_set(
         report.built.sort(key=lambda b: b.partition)
         with engine.begin() as conn:
             parts.mark_ready(conn, row.id)
+            in_service = {r.path for r in parts.partition_refs(conn, row.id).values() if r.path}
+        _remove_unlisted(site.path, parts.set_folder(site.path, collection_id, row.id), in_service)
     report.retries = list(executor.retries)
     report.seconds = time.perf_counter() - started
     return report
