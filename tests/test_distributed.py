@@ -269,18 +269,25 @@ def test_an_unreachable_scheduler_is_one_line_naming_it(lund, monkeypatch) -> No
 def test_a_worker_that_cannot_see_the_data_or_the_database(scheduler: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
     site = make_site(tmp_path / "data")
     worker_re = r"worker tcp://127\.0\.0\.1:\d+"
-    with pytest.raises(WorkerSetupError, match=worker_re + " cannot see the data folder .*gone"):
-        with open_executor(scheduler, 1, Site(str(tmp_path / "gone"), site.data_id)):
-            pass
-    with pytest.raises(WorkerSetupError, match=worker_re + " sees another data folder at"):
-        with open_executor(scheduler, 1, Site(site.data_dir, "f" * 32)):
-            pass
+    blind = Site(str(tmp_path / "gone"), site.data_id)
+    with (
+        pytest.raises(WorkerSetupError, match=worker_re + " cannot see the data folder .*gone"),
+        open_executor(scheduler, 1, blind),
+    ):
+        pass
+    with (
+        pytest.raises(WorkerSetupError, match=worker_re + " sees another data folder at"),
+        open_executor(scheduler, 1, Site(site.data_dir, "f" * 32)),
+    ):
+        pass
     far = Site(site.data_dir, site.data_id, "postgresql://geo:s3cret@127.0.0.1:9/geolocate")
-    with pytest.raises(
-        WorkerSetupError, match=worker_re + " cannot reach the database at 127.0.0.1:9"
-    ) as caught:
-        with open_executor(scheduler, 1, far, need_database=True):
-            pass
+    with (
+        pytest.raises(
+            WorkerSetupError, match=worker_re + " cannot reach the database at 127.0.0.1:9"
+        ) as caught,
+        open_executor(scheduler, 1, far, need_database=True),
+    ):
+        pass
     assert "s3cret" not in str(caught.value) and "(and 1 more workers)" in str(caught.value)
     with open_executor(scheduler, 1, site) as executor:  # the same site, seen: fine
         assert len(executor.workers()) == 2
@@ -297,17 +304,17 @@ def test_damaged_partition_and_top_tree_are_refused_then_rebuilt(lund, scheduler
     query = query_desc()
     site = make_site(data)
     visits = opened.visits(query["desc"], 256, 300.0)  # every leaf
-    with open_executor(scheduler, 1, site) as executor:
-        with pytest.raises(
-            CorruptIndex, match=f"partition set {first['set_id']} partition 0 refused"
-        ):
-            search_visits(executor, site, opened.refs, query["desc"], visits, 4)
+    with (
+        open_executor(scheduler, 1, site) as executor,
+        pytest.raises(CorruptIndex, match=f"partition set {first['set_id']} partition 0 refused"),
+    ):
+        search_visits(executor, site, opened.refs, query["desc"], visits, 4)
     assert opened.row.top_tree_path is not None
     tree_file = data / opened.row.top_tree_path
     raw = bytearray(tree_file.read_bytes())
     raw[-2] ^= 1
     tree_file.write_bytes(bytes(raw))
-    with pytest.raises(CorruptIndex, match="top tree .* does not match its checksum"):
+    with pytest.raises(CorruptIndex, match=r"top tree .* does not match its checksum"):
         open_set(engine, data, first["set_id"])
     repaired = build(lund, "--placement", "dkdt", "--leaves", "2", "--seed", "7")
     assert repaired["set_id"] == first["set_id"]
