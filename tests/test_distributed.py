@@ -370,3 +370,52 @@ def test_cluster_start_status_stop_with_resident_indexes(lund) -> None:  # type:
     assert not [p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
     gone = cli(url, data, "cluster", "status")
     assert gone.exit_code == 1 and "no cluster was started" in gone.stderr
+
+
+def test_a_local_cluster_started_by_the_command(lund) -> None:  # type: ignore[no-untyped-def]
+    built = build(lund, "--placement", "ikdt", "--leaves", "2", "--fresh", "--scheduler", "local:2")
+    assert [b["status"] for b in built["built"]] == ["built", "built"]
+    url, data, _engine = lund
+    bad = cli(
+        url, data, "index", "build", "-c", "lund", "--placement", "ikdt", "--scheduler", "local:0"
+    )
+    assert bad.exit_code == 2 and "expected local:N with N >= 1" in bad.stderr
+
+
+def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund) -> None:  # type: ignore[no-untyped-def]
+    from geolocate.distributed import cluster as local_cluster
+
+    url, data, _engine = lund
+    record = local_cluster.start(data, 1)
+    try:
+        client = Client(record.address, set_as_default=False)
+        outcome: dict[str, object] = {}
+
+        def run() -> None:
+            outcome["result"] = cli(
+                url, data, "index", "build", "-c", "lund", "--placement", "ikdt", "--leaves",
+                "4", "--trees", "64", "--fresh", "--scheduler", record.address, "--json",
+            )  # fmt: skip
+
+        worker = threading.Thread(target=run)
+        worker.start()
+        deadline = time.monotonic() + 120
+        while worker.is_alive() and time.monotonic() < deadline:
+            if any(
+                str(k).startswith("build_partition-")
+                for keys in client.processing().values()
+                for k in keys
+            ):
+                break
+            time.sleep(0.01)
+        client.close()
+        os.kill(record.scheduler_pid, signal.SIGKILL)
+        worker.join(300)
+        result = outcome["result"]
+        assert result.exit_code == 1, result.output  # type: ignore[attr-defined]
+        assert result.stdout == ""  # type: ignore[attr-defined]
+        last = result.stderr.strip().splitlines()[-1]  # type: ignore[attr-defined]
+        assert last.startswith(f"error: lost the Dask scheduler at {record.address} after ")
+        assert "of 4 tasks: the job is incomplete" in last
+    finally:
+        local_cluster.stop(data)

@@ -95,9 +95,9 @@ class DaskExecutor:
     description: str
     retries: list[Retry] = field(default_factory=list)
 
-    def workers(self) -> list[str]:
+    def workers(self) -> dict[str, str]:
         info = self.client.scheduler_info(n_workers=-1)["workers"]
-        return sorted(info)
+        return {str(w.get("name", addr)): addr for addr, w in info.items()}
 
     def map(
         self,

@@ -53,8 +53,12 @@ class Executor(Protocol):
         """``prefer(item)``: workers that should run it if they can (loose placement)."""
         ...
 
-    def workers(self) -> list[str]:
-        """Names of the workers that tasks may prefer (empty for the local pool)."""
+    def workers(self) -> dict[str, str]:
+        """Worker name -> address of the workers tasks may prefer (empty: the local pool).
+
+        Placement hashes names, not addresses: a worker restarted under its name (``dask
+        worker --name``) keeps its cells although its port changed.
+        """
         ...
 
 
@@ -76,8 +80,8 @@ class LocalExecutor:
     ) -> Iterator[R]:
         return self.pool.map(fn, items, *args)
 
-    def workers(self) -> list[str]:
-        return []
+    def workers(self) -> dict[str, str]:
+        return {}
 
 
 @contextmanager
@@ -96,7 +100,8 @@ def open_executor(
     """
     if scheduler is None:
         with Pool(workers) as pool:
-            yield LocalExecutor(pool, f"local process pool ({workers} processes)")
+            plural = "es" if workers > 1 else ""
+            yield LocalExecutor(pool, f"local process pool ({workers} process{plural})")
         return
     from geolocate.distributed.dask_engine import dask_executor
 

@@ -71,7 +71,8 @@ def _prefer(executor: Executor) -> Callable[[SearchJob], Sequence[str]] | None:
     workers = executor.workers()
     if not workers:
         return None
-    return lambda job: [owner(job.ref.placement_key, workers)]
+    names = sorted(workers)
+    return lambda job: [workers[owner(job.ref.placement_key, names)]]
 
 
 def search_visits(
