@@ -26,6 +26,7 @@ from geolocate.distributed.executor import open_executor
 from geolocate.distributed.roots import cell_refs, open_set, search_cells, search_visits
 from geolocate.distributed.search import search_all
 from geolocate.distributed.site import Site, make_site
+from geolocate.distributed.worker import resident_report
 from geolocate.errors import WorkerSetupError
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
@@ -419,3 +420,25 @@ def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund) -> None:  # t
         assert "of 4 tasks: the job is incomplete" in last
     finally:
         local_cluster.stop(data)
+
+
+def test_a_search_whose_worker_died_reloads_elsewhere(lund) -> None:  # type: ignore[no-untyped-def]
+    _url, data, engine = lund
+    built = build(lund, "--placement", "dkdt", "--leaves", "4")
+    opened = open_set(engine, data, built["set_id"])
+    query = query_desc()
+    visits = opened.visits(query["desc"], 512, 12.8)
+    site = make_site(data)
+    cluster = _cluster()
+    try:
+        with open_executor(str(cluster.scheduler_address), 1, site) as executor:
+            first = search_visits(executor, site, opened.refs, query["desc"], visits, 4)
+            client = executor.client
+            holders = {addr: r["indexes"] for addr, r in client.run(resident_report).items()}
+            victim = next(addr for addr, held in holders.items() if held)
+            os.kill(client.run(os.getpid, workers=[victim])[victim], signal.SIGKILL)
+            # the snapshot of workers still names the dead one: loose placement runs elsewhere
+            again = search_visits(executor, site, opened.refs, query["desc"], visits, 4)
+        assert (again.db_key == first.db_key).all() and np.array_equal(again.dist, first.dist)
+    finally:
+        cluster.close()
