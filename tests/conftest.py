@@ -98,6 +98,16 @@ def db_url(pg_cluster: EmbeddedCluster, template_db: str) -> Iterator[URL]:
         drop_database(pg_cluster, name)
 
 
+@pytest.fixture(scope="module")
+def module_db_url(pg_cluster: EmbeddedCluster, template_db: str) -> Iterator[URL]:
+    """A catalogue at head shared by the tests of one module (that ingest photos once)."""
+    name = create_database(pg_cluster, template=template_db)
+    try:
+        yield database_url(pg_cluster, name)
+    finally:
+        drop_database(pg_cluster, name)
+
+
 @pytest.fixture
 def engine(db_url: URL) -> Iterator[Engine]:
     eng = make_engine(db_url)

@@ -7,6 +7,7 @@ import logging
 import os
 import shutil
 import signal
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -15,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from conftest import create_database, database_url, drop_database, short_tmpdir
 from distributed import Client, LocalCluster
 from flow import cli
 from photos import shared_data
@@ -36,11 +36,10 @@ from geolocate.query.match import MatchParams, candidates, correspondences, matc
 
 
 @pytest.fixture(scope="module")
-def lund(pg_cluster, template_db) -> Iterator[tuple[object, Path, Engine]]:  # type: ignore[no-untyped-def]
+def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignore[no-untyped-def]
     """Lund's database photos ingested once (500 features each) for the whole module."""
-    name = create_database(pg_cluster, template=template_db)
-    url = database_url(pg_cluster, name)
-    data = short_tmpdir("gldd-")
+    url = module_db_url
+    data = Path(tempfile.mkdtemp(prefix="gldd-", dir="/tmp"))
     engine = make_engine(url)
     summary = ingest(
         engine,
@@ -53,7 +52,6 @@ def lund(pg_cluster, template_db) -> Iterator[tuple[object, Path, Engine]]:  # t
         yield url, data, engine
     finally:
         engine.dispose()
-        drop_database(pg_cluster, name)
         shutil.rmtree(data, ignore_errors=True)
 
 
@@ -62,7 +60,7 @@ def _cluster() -> LocalCluster:
         n_workers=2,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",
         silence_logs=logging.ERROR,
     )
 

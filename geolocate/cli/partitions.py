@@ -29,6 +29,7 @@ def executor_for(settings: Settings, scheduler: str | None, workers: int, url: s
         site,
         need_database=need_db,
         connect_timeout_s=settings.dask_connect_timeout_s,
+        worker_cache_bytes=settings.worker_cache_mb << 20,
     )
 
 

@@ -6,5 +6,6 @@ Modules: ``executor`` (the interface, the local engine), ``dask_engine`` (the Da
 ``site`` (what a worker must see), ``placement`` (rendezvous hashing of cells),
 ``toptree`` (the DKdt top tree), ``search`` (budgets, per-partition search, merging),
 ``partitions`` (catalogue rows), ``build`` (building partition sets), ``tasks`` (the
-functions workers run), ``cluster`` (`geolocate cluster start|status|stop`).
+functions workers run), ``roots`` (the query side: visits, remote search, merging),
+``cluster`` (`geolocate cluster start|status|stop`).
 """

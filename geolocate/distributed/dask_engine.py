@@ -67,7 +67,13 @@ def _probe(site: Site, need_database: bool, dask_worker: Any) -> None:
     check_site(site, str(dask_worker.address), need_database)
 
 
-def prepare(client: Client, site: Site, need_database: bool, timeout_s: float) -> None:
+def prepare(
+    client: Client,
+    site: Site,
+    need_database: bool,
+    timeout_s: float,
+    cache_bytes: int = DEFAULT_CACHE_BYTES,
+) -> None:
     """Plugin on every worker (now and later), then every worker checks the site."""
     address = str(client.scheduler_info().get("address", "?"))
     try:
@@ -77,7 +83,7 @@ def prepare(client: Client, site: Site, need_database: bool, timeout_s: float) -
             f"the Dask scheduler at {address} has no workers: start some with `dask worker "
             f"{address} --nthreads 1 --preload geolocate.distributed.worker`"
         ) from None
-    client.register_plugin(GeolocatePlugin(DEFAULT_CACHE_BYTES), name=PLUGIN_NAME)
+    client.register_plugin(GeolocatePlugin(cache_bytes), name=PLUGIN_NAME)
     answers = client.run(_probe, site, need_database, on_error="return")
     failed = [exc for exc in answers.values() if isinstance(exc, BaseException)]
     if failed:
@@ -161,7 +167,11 @@ class DaskExecutor:
 
 @contextmanager
 def dask_executor(
-    spec: str, site: Site, need_database: bool, timeout_s: float
+    spec: str,
+    site: Site,
+    need_database: bool,
+    timeout_s: float,
+    cache_bytes: int = DEFAULT_CACHE_BYTES,
 ) -> Iterator[DaskExecutor]:
     kind, value = parse_scheduler(spec)
     cluster: LocalCluster | None = None
@@ -170,7 +180,7 @@ def dask_executor(
             n_workers=int(value),
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # any free port: 8787 may be another user's dashboard
             silence_logs=logging.ERROR,
         )
         address = str(cluster.scheduler_address)
@@ -186,7 +196,7 @@ def dask_executor(
     try:
         client = Client(cluster, set_as_default=False) if cluster else connect(address, timeout_s)
         try:
-            prepare(client, site, need_database, timeout_s)
+            prepare(client, site, need_database, timeout_s, cache_bytes)
             yield DaskExecutor(client, address, description)
         finally:
             with suppress(Exception):

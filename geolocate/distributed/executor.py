@@ -92,11 +92,13 @@ def open_executor(
     *,
     need_database: bool = False,
     connect_timeout_s: float = 10.0,
+    worker_cache_bytes: int = 4096 << 20,
 ) -> Iterator[Executor]:
     """The engine ``scheduler`` names (None: the local pool of ``workers`` processes).
 
     On Dask every worker is first checked to see ``site`` (its data folder, and the
     database when ``need_database``): a worker that cannot is one clear error, up front.
+    Workers without their own plugin (``--preload``) get one with ``worker_cache_bytes``.
     """
     if scheduler is None:
         with Pool(workers) as pool:
@@ -105,5 +107,7 @@ def open_executor(
         return
     from geolocate.distributed.dask_engine import dask_executor
 
-    with dask_executor(scheduler, site, need_database, connect_timeout_s) as executor:
+    with dask_executor(
+        scheduler, site, need_database, connect_timeout_s, worker_cache_bytes
+    ) as executor:
         yield executor
