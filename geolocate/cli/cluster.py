@@ -1,4 +1,7 @@
-"""`geolocate cluster start|status|stop`: a local Dask cluster that outlives the command."""
+"""`geolocate cluster start|status|stop`: a local Dask cluster that outlives the command.
+
+Dask is imported inside the commands: every other command starts without it.
+"""
 
 import json
 from typing import Annotated
@@ -9,8 +12,6 @@ from rich.table import Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import Scheduler
-from geolocate.distributed import cluster as local_cluster
-from geolocate.distributed.dask_engine import parse_scheduler
 
 out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -38,6 +39,8 @@ def start(
 
     Example: geolocate cluster start -j 2 --json
     """
+    from geolocate.distributed import cluster as local_cluster
+
     settings = settings_of(ctx)
     record = local_cluster.start(
         settings.data_dir, workers, host=host, port=port, cache_mb=settings.worker_cache_mb
@@ -64,6 +67,9 @@ def status(
 
     Example: geolocate cluster status --json
     """
+    from geolocate.distributed import cluster as local_cluster
+    from geolocate.distributed.dask_engine import parse_scheduler
+
     settings = settings_of(ctx)
     spec = scheduler or settings.dask_scheduler or "cluster"
     kind, value = parse_scheduler(spec)
@@ -92,6 +98,8 @@ def stop(ctx: typer.Context) -> None:
 
     Example: geolocate cluster stop
     """
+    from geolocate.distributed import cluster as local_cluster
+
     settings = settings_of(ctx)
     record = local_cluster.stop(settings.data_dir)
     if record is None:

@@ -10,6 +10,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from sqlalchemy import Engine
@@ -19,20 +20,26 @@ from geolocate.distributed import partitions as parts
 from geolocate.distributed import toptree
 from geolocate.distributed.search import PartitionHits, search_partition
 from geolocate.distributed.site import Site
-from geolocate.distributed.worker import WorkerState
 from geolocate.errors import ConfigError, NotReady
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import ROW_DTYPE, CorruptIndex, IndexParams, LoadedIndex, build
 from geolocate.index.gather import gather
 
+if TYPE_CHECKING:  # distributed is imported only where a task runs on a Dask worker
+    from geolocate.distributed.worker import WorkerState
+
 GATHER_CHUNK_FEATURES = 250_000  # features read at once while routing a DKdt leaf (~32 MB)
 
 
-def _worker_state() -> WorkerState | None:
+def _worker_state() -> "WorkerState | None":
     """This Dask worker's state, or None in the local pool (no Dask worker here)."""
-    try:
-        from distributed import get_worker
+    import sys
 
+    if "distributed" not in sys.modules:  # a local-pool process never imported Dask
+        return None
+    from distributed import get_worker
+
+    try:
         get_worker()
     except ValueError:
         return None
