@@ -119,3 +119,15 @@ class NotReady(GeolocateError):
 
 class CellSetMissing(NotReady):
     """An operation needs cells, but the collection has no cell set yet."""
+
+
+class ClusterError(GeolocateError):
+    """The Dask cluster cannot run the job: no scheduler, no workers, or a worker unfit."""
+
+
+class SchedulerUnreachable(ClusterError):
+    """The Dask scheduler does not answer (or stopped answering mid-job); names its address."""
+
+
+class WorkerSetupError(ClusterError):
+    """A Dask worker cannot see the data folder or the database; names the worker and what."""

@@ -22,6 +22,7 @@ class Lock(IntEnum):
     SHARDS = 0x67656F  # 'geo': a collection's feature shards (writers share; sweeps are alone)
     CELLS = 0x63656C6C  # 'cell': a collection's cell set builds and updates
     INDEX = 0x696478  # 'idx': one cell's index build (key: the cell id)
+    PARTITIONS = 0x70617274  # 'part': one IKdt/DKdt partition set's build (key: the set id)
 
 
 def try_lock(conn: DB, kind: Lock, key: int, *, shared: bool = False) -> bool:

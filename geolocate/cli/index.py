@@ -9,11 +9,15 @@ from rich.table import Table
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
-from geolocate.cli.options import Collection
+from geolocate.cli.options import Collection, Scheduler
+from geolocate.cli.partitions import build_partitions, say_retries
 from geolocate.cli.progress import Reporter
+from geolocate.distributed.executor import executor_for
+from geolocate.distributed.partitions import PartitionSpec
 from geolocate.errors import ConfigError
 from geolocate.index.build import IndexOptions, build_indexes
 from geolocate.index.flann import IndexParams
+from geolocate.parallel import workers_or_all
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -38,6 +42,25 @@ def build(
     ] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+    placement: Annotated[
+        str, typer.Option("--placement", help="cells (one index per cell), ikdt or dkdt.")
+    ] = "cells",
+    leaves: Annotated[
+        int, typer.Option("--leaves", "-m", help="ikdt/dkdt: partitions M.", min=1)
+    ] = 4,
+    split: Annotated[str, typer.Option("--split", help="dkdt: median or mean.")] = "median",
+    skip: Annotated[
+        int, typer.Option("--skip", help="dkdt: top tree from 1 feature in K.", min=1)
+    ] = 10,
+    seed: Annotated[int, typer.Option("--seed", help="dkdt: split dimension draws.")] = 1,
+    cell_set: Annotated[
+        int | None,
+        typer.Option("--cell-set", help="ikdt/dkdt: the images of this cell set (default: all)."),
+    ] = None,
+    fresh: Annotated[
+        bool, typer.Option("--fresh", help="ikdt/dkdt: a new set even if one is built.")
+    ] = False,
+    scheduler: Scheduler = None,
 ) -> None:
     """Build the FLANN index of every cell whose index is missing, stale or damaged.
 
@@ -45,9 +68,23 @@ def build(
     (checked against its manifest) is rebuilt, never used. A build killed midway leaves the
     previous index in service. Each cell's workers hold its descriptors in memory.
 
+    --placement ikdt|dkdt builds a partition set instead (the kd-tree paper): the images
+    split into M partitions by image id mod M (ikdt), or by the leaves of a top tree (dkdt),
+    one FLANN forest per partition. --scheduler runs the builds on Dask.
+
     Example: geolocate index build --collection lund --workers 2
+
+    Example: geolocate index build -c lund --placement dkdt --leaves 8 --scheduler local:2
     """
-    ws = Workspace.open(settings_of(ctx), collection)
+    settings = settings_of(ctx)
+    ws = Workspace.open(settings, collection)
+    if placement not in ("cells", "ikdt", "dkdt"):
+        raise ConfigError(f"--placement {placement!r}: expected cells, ikdt or dkdt")
+    n_workers = workers_or_all(workers)
+    if placement != "cells":
+        spec = PartitionSpec(placement, leaves, cell_set, skip, split, seed, IndexParams(trees))
+        build_partitions(settings, ws, spec, scheduler, n_workers, fresh, as_json, quiet)
+        return
     which: str | tuple[int, ...]
     if cells in ("stale", "all"):
         which = cells
@@ -58,9 +95,11 @@ def build(
             raise ConfigError(
                 f"--cells {cells!r}: expected stale, all, or ids like 3,7,12"
             ) from None
-    options = IndexOptions(which=which, params=IndexParams(trees=trees), workers=workers)
-    with Reporter(quiet=quiet or as_json) as progress:
-        results = build_indexes(ws, options, progress)
+    options = IndexOptions(which=which, params=IndexParams(trees=trees), workers=n_workers)
+    _site, opened = executor_for(settings, scheduler, n_workers, ws.url, need_db=True)
+    with opened as executor, Reporter(quiet=quiet or as_json) as progress:
+        results = build_indexes(ws, options, progress, executor=executor)
+        say_retries(executor)
     if as_json:
         typer.echo(json.dumps([r.__dict__ for r in results]))
         return

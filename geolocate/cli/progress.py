@@ -67,6 +67,10 @@ class Reporter:
             self._bars.stop()
             self._live = False
 
+    def note(self, text: str) -> None:
+        """A log line from the CLI itself (not shown with --quiet)."""
+        self(Event("", note=text))
+
     def __call__(self, event: Event) -> None:
         if event.note is not None and not self.quiet and (self.verbose or not event.detail):
             self._bars.console.print(event.note)

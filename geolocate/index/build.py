@@ -14,6 +14,7 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sqlalchemy import Connection, Engine, text
 
@@ -34,6 +35,9 @@ from geolocate.index.gather import gather
 from geolocate.parallel import Pool, workers_or_all
 from geolocate.progress import Event, Progress, silent
 from geolocate.workspace import Workspace
+
+if TYPE_CHECKING:
+    from geolocate.distributed.executor import Executor
 
 
 @dataclass(frozen=True)
@@ -151,14 +155,20 @@ def plan(ws: Workspace, options: IndexOptions) -> list[tuple[int, str]]:
 
 
 def build_indexes(
-    ws: Workspace, options: IndexOptions, progress: Progress = silent
+    ws: Workspace,
+    options: IndexOptions,
+    progress: Progress = silent,
+    *,
+    executor: "Executor | None" = None,
 ) -> list[BuildResult]:
-    """The index stage: (re)build what :func:`plan` finds, ``options.workers`` at a time."""
+    """The index stage: (re)build what :func:`plan` finds, ``options.workers`` at a time
+    in local processes, or on ``executor`` (a Dask cluster) when given."""
     todo = plan(ws, options)
     col = ws.require()
     progress(Event("building indexes", total=len(todo)))
     results = []
-    for result in build_many(ws, col.id, todo, options.params, workers_or_all(options.workers)):
+    workers = workers_or_all(options.workers)
+    for result in build_many(ws, col.id, todo, options.params, workers, executor):
         results.append(result)
         progress(Event("building indexes", advance=1))
     return results
@@ -237,7 +247,20 @@ def build_many(
     todo: list[tuple[int, str]],
     params: IndexParams,
     workers: int,
+    executor: "Executor | None" = None,
 ) -> Iterator[BuildResult]:
+    """Build the cells of ``todo``: on ``executor`` (e.g. Dask) if given, else a local pool."""
+    if executor is not None:
+        yield from executor.map(
+            _build_task,
+            todo,
+            ws.url,
+            ws.data_dir,
+            collection_id,
+            params,
+            label=lambda t: f"cell {t[0]}",
+        )
+        return
     with Pool(workers) as pool:
         yield from pool.map(_build_task, todo, ws.url, ws.data_dir, collection_id, params)
 
