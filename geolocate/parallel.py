@@ -1,6 +1,7 @@
 """Shared machinery of batch jobs: a bounded process pool."""
 
 import multiprocessing
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
 from typing import Any, TypeVar
@@ -40,14 +41,26 @@ class Pool:
         if self._executor is not None:
             self._executor.shutdown(cancel_futures=True)
 
-    def map(self, fn: Callable[..., R], items: Iterable[T], *args: Any) -> Iterator[R]:
-        """Results in completion order; at most a few tasks per worker are in flight."""
+    def map(
+        self, fn: Callable[..., R], items: Iterable[T], *args: Any, ordered: bool = False
+    ) -> Iterator[R]:
+        """Results in completion order (``ordered``: in the order of ``items``); at most a
+        few tasks per worker are in flight."""
         if self._executor is None:
             init_worker()
             for item in items:
                 yield fn(item, *args)
             return
         window = self.workers * 4
+        if ordered:
+            queue: deque[Future[R]] = deque()
+            for item in items:
+                queue.append(self._executor.submit(fn, item, *args))
+                if len(queue) >= window:
+                    yield queue.popleft().result()
+            while queue:
+                yield queue.popleft().result()
+            return
         pending: set[Future[R]] = set()
         for item in items:
             pending.add(self._executor.submit(fn, item, *args))

@@ -222,3 +222,64 @@ def test_synthetic_city_end_to_end(engine: Engine, db_url: URL, tmp_path: Path) 
         ):
             within += 1
     assert within >= 5, f"{within} of {len(rows)} queries localized within 80 m"
+
+    # Early stopping skips candidates that cannot change the answer: same ranked top and
+    # confidence as verifying every candidate, with fewer RANSAC runs.
+    from geolocate.query.pipeline import Localizer, QueryOptions
+
+    ws = Workspace(engine, tmp_path, "city")
+    stop = Localizer(ws, QueryOptions(top=3))
+    full = Localizer(ws, QueryOptions(top=3, exhaustive=True))
+    runs = {"stop": 0, "full": 0}
+    for r in rows:
+        a, b = stop.localize(city / r["path"]), full.localize(city / r["path"])
+        assert [(x.image_id, x.inliers) for x in a.ranked] == [
+            (x.image_id, x.inliers) for x in b.ranked
+        ]
+        assert a.estimate.confidence == b.estimate.confidence
+        runs["stop"] += a.ransac_runs
+        runs["full"] += b.ransac_runs
+    stop.close()
+    full.close()
+    assert runs["stop"] < runs["full"], runs
+
+
+def test_pooled_verification_stops_early_without_changing_the_answer(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """Each image is verified once, best-voted first; stopping early changes neither the
+    ranked top nor the confidence, and the answers agree with the paper's per-cell order."""
+    from geolocate.query.pipeline import Localizer, QueryOptions
+
+    prepared(engine, db_url, tmp_path, "lund", n_max=4)
+    ws = Workspace(engine, tmp_path, "lund")
+    arms = {
+        "early stop": QueryOptions(top=3),
+        "exhaustive": QueryOptions(top=3, exhaustive=True),
+        "per cell": QueryOptions(top=3, verify="per-cell"),
+    }
+    localizers = {name: Localizer(ws, options) for name, options in arms.items()}
+    verified = {name: 0 for name in arms}
+    offered = overlap = 0
+    for photo, _truth in queries("lund"):
+        got = {name: loc.localize(photo) for name, loc in localizers.items()}
+        stop, full, paper = got["early stop"], got["exhaustive"], got["per cell"]
+        assert [(r.image_id, r.inliers) for r in stop.ranked] == [
+            (r.image_id, r.inliers) for r in full.ranked
+        ], photo.name
+        assert stop.estimate.confidence == full.estimate.confidence, photo.name
+        assert stop.ranked[0].image_id == paper.ranked[0].image_id, photo.name
+        assert stop.estimate.known == paper.estimate.known, photo.name
+        for name, result in got.items():
+            verified[name] += result.ransac_runs
+        per_cell = [i for found in stop.per_cell.values() for i, _ in found]
+        offered += len(per_cell)
+        overlap += len(per_cell) - len(set(per_cell))
+    for loc in localizers.values():
+        loc.close()
+    assert overlap > 0, "the cells overlap, so images are offered by several cells"
+    # each image once (at most the distinct images offered); Lund's images all lie within
+    # 100 m of each other, so no rival bounds the rest and nothing may be skipped here (the
+    # synthetic city's test sees early stops)
+    assert verified["early stop"] <= verified["exhaustive"] <= offered - overlap
+    assert verified["exhaustive"] < verified["per cell"] == offered

@@ -6,20 +6,24 @@
 4. ``+ prior filter``: results outside the prior dropped (the full query; equal to 3
    without a prior).
 
-Stages 1 and 2 see only the images that reached verification (the ``verify_top``
-best-voted of each cell), so a single cell offers at most that many results.
+Stages 1 and 2 see only the images each cell offers for verification (its ``verify_top``
+best-voted), so a single cell offers at most that many results; stage 3 sees every such
+image verified (an ablation run verifies exhaustively: no early stop, no prior pruning).
 """
 
 from dataclasses import replace
+
+import numpy as np
 
 from geolocate.catalogue.images import Place
 from geolocate.evaluate.metrics import Hit, metres
 from geolocate.evaluate.truth import QueryCase
 from geolocate.query.match import ImageMatch
 from geolocate.query.pipeline import QueryResult
-from geolocate.query.pool import PoolParams, pool, rank
+from geolocate.query.pool import rank
 
 STAGES = ("single cell", "pooled cells", "+ verification", "+ prior filter")
+_NONE = np.zeros(0)
 
 
 def stage_hits(
@@ -27,7 +31,6 @@ def stage_hits(
     case: QueryCase,
     match_ids: set[int] | None,
     top: int,
-    pool_params: PoolParams,
 ) -> dict[str, list[Hit]]:
     """The top results of each stage for one query."""
     per_cell, places = result.per_cell, result.places
@@ -38,25 +41,25 @@ def stage_hits(
             to_hit(i, m, places[m.image_id], case, match_ids) for i, m in enumerate(found[:top], 1)
         ]
 
-    def by_votes(matches: list[ImageMatch]) -> list[ImageMatch]:
-        return sorted(matches, key=lambda m: (-m.votes, m.image_id))
+    def by_votes(offered: list[tuple[int, int]]) -> list[ImageMatch]:
+        ranked = sorted(offered, key=lambda iv: (-iv[1], iv[0]))
+        return [ImageMatch(i, v, 0, _NONE, _NONE) for i, v in ranked]
 
     best_cell = min(
         (c for c in per_cell if per_cell[c]),
-        key=lambda c: (-max(m.votes for m in per_cell[c]), c),
+        key=lambda c: (-max(v for _, v in per_cell[c]), c),
         default=None,
     )
-    most_votes: dict[int, ImageMatch] = {}
-    for matches in per_cell.values():
-        for m in matches:
-            if m.image_id not in most_votes or m.votes > most_votes[m.image_id].votes:
-                most_votes[m.image_id] = m
+    most_votes: dict[int, int] = {}
+    for offered in per_cell.values():
+        for image_id, votes in offered:
+            most_votes[image_id] = max(votes, most_votes.get(image_id, 0))
     # Verification and pooling as the query does them, with the post-filter switched off.
     unfiltered = {i: replace(p, in_prior=True) for i, p in places.items()}
-    verified = rank(pool(per_cell, pool_params), unfiltered)
+    verified = rank(result.verified, unfiltered)
     return {
         STAGES[0]: hits(by_votes(per_cell[best_cell]) if best_cell is not None else []),
-        STAGES[1]: hits(by_votes(list(most_votes.values()))),
+        STAGES[1]: hits(by_votes(list(most_votes.items()))),
         STAGES[2]: hits([r.match for r in verified]),
         STAGES[3]: hits([r.match for r in result.ranked]),  # the full query
     }

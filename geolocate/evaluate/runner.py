@@ -20,7 +20,7 @@ from geolocate.errors import GeolocateError, InvalidOption, RejectedItem
 from geolocate.evaluate import ablation
 from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
 from geolocate.evaluate.truth import QueryCase
-from geolocate.parallel import Pool
+from geolocate.parallel import Pool, workers_or_all
 from geolocate.progress import Event, Progress, silent
 from geolocate.query import prior as priors
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
@@ -88,7 +88,15 @@ def evaluate(
     """Localize each case; the progress bar starts once the collection is known to be ready."""
     options.validate()
     top = max(options.ks)
-    query_options = replace(options.query, top=top)
+    # Query processes share the cores: each query's own threads get its share of them.
+    # An ablation re-ranks every candidate, so it verifies them all.
+    threads = options.query.threads or max(1, workers_or_all(0) // options.workers)
+    query_options = replace(
+        options.query,
+        top=top,
+        threads=threads,
+        exhaustive=options.query.exhaustive or options.ablate,
+    )
     localizer = Localizer(ws, query_options, options.cell_set_id)
     set_id = int(localizer.cell_set_id)
     match_ids = _match_ids(ws, localizer.collection.id, cases)
@@ -156,7 +164,7 @@ def _one(
     stages = None
     if options.ablate:
         top = localizer.options.top
-        stages = ablation.stage_hits(result, case, ids, top, localizer.options.pool)
+        stages = ablation.stage_hits(result, case, ids, top)
     return outcome, stages
 
 

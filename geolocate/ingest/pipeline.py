@@ -151,11 +151,12 @@ def _run(
             if col is not None and not options.positions_only:
                 items = _not_done(engine, col, items, options, summary)
             scanned = []
-            # Positions only: mostly a stat per row, cheaper inline than through a pool.
+            # Positions only: mostly a stat per row, cheaper inline than through a pool. In
+            # input order: of two photos with the same content, the first listed is stored.
             results = (
                 (scan_item(item, options.max_pixels, False) for item in items)
                 if options.positions_only
-                else pool.map(scan_item, items, options.max_pixels, True)
+                else pool.map(scan_item, items, options.max_pixels, True, ordered=True)
             )
             for result in results:
                 if isinstance(result, Failed):
@@ -324,7 +325,9 @@ def _extract(
 
     extract_options = ExtractOptions(options.max_side, options.max_features, options.max_pixels)
     batch: list[Extracted] = []
-    for result in pool.map(extract_item, unique, extract_options):
+    # In input order, so image ids (which break ties between equal scores) do not depend on
+    # which worker finished first: two ingests of the same photos give the same catalogue.
+    for result in pool.map(extract_item, unique, extract_options, ordered=True):
         advance(1)
         if isinstance(result, Failed):
             failures.append((result.path, result.error))

@@ -137,19 +137,36 @@ def verify(
     return results
 
 
-def match_cell(
-    index: LoadedIndex, query: np.ndarray, params: MatchParams
-) -> tuple[list[ImageMatch], CellStats]:
-    """Match query features (FEATURE_DTYPE) against one index; verified images, best first."""
+@dataclass(frozen=True)
+class CellVotes:
+    """One cell searched: its filtered correspondences and its best-voted images."""
+
+    corr: Correspondences
+    candidates: list[tuple[int, int]]  # (image id, votes), most votes first
+    stats: CellStats
+
+
+def search_cell(index: LoadedIndex, query: np.ndarray, params: MatchParams) -> CellVotes:
+    """kNN, the distance and rotation filters, and the votes of one cell (no RANSAC yet)."""
     if len(query) == 0 or len(index) == 0:
-        return [], CellStats(0, 0, 0, 0)
+        empty = np.zeros(0, dtype=np.int64)
+        nothing = Correspondences(empty, empty, np.zeros(0, np.float32), index.rows[:0])
+        return CellVotes(nothing, [], CellStats(0, 0, 0, 0))
     nn, dist = index.search(query["desc"], params.k, params.checks)
     corr, stats = correspondences(query, index.rows[nn], nn.astype(np.int64), dist, params)
     chosen = candidates(corr, params)
-    results = verify(query, corr, chosen, params)
-    return results, CellStats(
-        stats.correspondences, stats.after_distance, stats.after_rotation, len(chosen)
-    )
+    return CellVotes(corr, chosen, stats)
+
+
+def match_cell(
+    index: LoadedIndex, query: np.ndarray, params: MatchParams
+) -> tuple[list[ImageMatch], CellStats]:
+    """Match query features (FEATURE_DTYPE) against one index; verified images, best first
+    (the paper's order: each cell verifies its own candidates)."""
+    found = search_cell(index, query, params)
+    results = verify(query, found.corr, found.candidates, params)
+    s = found.stats
+    return results, CellStats(s.correspondences, s.after_distance, s.after_rotation, len(results))
 
 
 def _one_to_one(q_idx: np.ndarray, keys: np.ndarray, d: np.ndarray, sel: np.ndarray) -> np.ndarray:

@@ -5,26 +5,35 @@ indexes, so a batch of queries loads each index once (within the memory budget).
 """
 
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from geolocate.catalogue import cellsets, collections, images
 from geolocate.catalogue.images import Place
-from geolocate.errors import NotReady, RejectedItem
+from geolocate.errors import InvalidOption, NotReady, RejectedItem
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index import build as index_build
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import CorruptIndex, IndexParams, LoadedIndex
-from geolocate.query.match import CellStats, ImageMatch, MatchParams, match_cell
+from geolocate.parallel import workers_or_all
+from geolocate.query.match import CellStats, CellVotes, ImageMatch, MatchParams, search_cell, verify
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
 from geolocate.query.prior import Prior
+from geolocate.query.verify import StopRule, pool_candidates, verify_pooled
 from geolocate.workspace import Workspace
 
 DEFAULT_MEMORY_BUDGET = 4 << 30
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+VERIFY = ("pooled", "per-cell")
 
 
 @dataclass(frozen=True)
@@ -33,6 +42,12 @@ class QueryOptions:
     match: MatchParams = field(default_factory=MatchParams)
     pool: PoolParams = field(default_factory=PoolParams)
     memory_budget: int = DEFAULT_MEMORY_BUDGET
+    # pooled: candidates pooled across cells, each image verified once, best-voted first,
+    # stopping when the rest cannot change the answer (:mod:`geolocate.query.verify`);
+    # per-cell: the paper's order, every cell verifies its own candidates, then pooling.
+    verify: str = "pooled"
+    exhaustive: bool = False  # pooled: verify every candidate, in the prior or not
+    threads: int = 0  # for kNN and RANSAC within one query (0: all cores)
 
 
 @dataclass
@@ -47,10 +62,13 @@ class QueryResult:
     cell_stats: dict[int, CellStats]
     notes: list[str]
     query_xy: np.ndarray
-    # Every verified candidate of every cell, and where each is: what the evaluation's
-    # ablation re-ranks (single cell, votes only, no post-filter) without matching again.
-    per_cell: dict[int, list[ImageMatch]] = field(default_factory=dict)
+    # Every cell's best-voted images, every verified image (prior or not, with the cells
+    # that offered it) and where each is: what the evaluation's ablation re-ranks (single
+    # cell, votes only, no post-filter) without matching again.
+    per_cell: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    verified: dict[int, tuple[ImageMatch, list[int]]] = field(default_factory=dict)
     places: dict[int, Place] = field(default_factory=dict)
+    ransac_runs: int = 0  # images verified (one fundamental-matrix RANSAC each)
 
     def as_dict(self, explain: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -91,6 +109,7 @@ class QueryResult:
                     }
                     for c, s in self.cell_stats.items()
                 },
+                "ransac_runs": self.ransac_runs,
                 "margin": self.estimate.margin,
                 "strength": self.estimate.strength,
             }
@@ -132,6 +151,11 @@ class Localizer:
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
         self.cache = IndexCache(options.memory_budget)
+        if options.verify not in VERIFY:
+            raise InvalidOption("verify", options.verify, f"must be one of {', '.join(VERIFY)}")
+        threads = workers_or_all(options.threads)
+        self._threads = ThreadPoolExecutor(threads) if threads > 1 else None
+        self._ransac_runs = 0
 
     def localize(self, photo: Path, prior: Prior | None = None) -> QueryResult:
         timings: dict[str, float] = {}
@@ -157,26 +181,35 @@ class Localizer:
                 f"collection {self.collection.name!r}: no result"
             )
 
-        per_cell: dict[int, list[ImageMatch]] = {}
-        stats: dict[int, CellStats] = {}
-        t_load = t_match = 0.0
-        for cell_id in cells:
-            t = time.perf_counter()
-            index = self._index(cell_id, notes)
-            t_load += time.perf_counter() - t
-            t = time.perf_counter()
-            per_cell[cell_id], stats[cell_id] = match_cell(index, query, self.options.match)
-            t_match += time.perf_counter() - t
-        timings["load"] = t_load
-        timings["match_and_verify"] = t_match
+        t = time.perf_counter()
+        indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
+        timings["load"] = time.perf_counter() - t
+        t = time.perf_counter()
+        params = self.options.match
+        searched = dict(
+            zip(
+                cells,
+                self._map(lambda ci: search_cell(ci[1], query, params), indexes),
+                strict=True,
+            )
+        )
+        timings["match"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        pooled = pool(per_cell, self.options.pool)
-        places = self._places(sorted({m.image_id for ms in per_cell.values() for m in ms}), prior)
-        ranked = rank(pooled, places)
+        if self.options.verify == "per-cell":
+            verified = pool(self._verify_per_cell(query, searched), self.options.pool)
+            self._ransac_runs = sum(len(v.candidates) for v in searched.values())
+            places = self._places(sorted(verified), prior)
+        else:
+            verified, places = self._verify_pooled(query, searched, prior)
+        timings["verify"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        ranked = rank(verified, places)
         est = estimate(ranked, self.options.pool)
         timings["pool"] = time.perf_counter() - t
         timings["total"] = sum(timings.values())
+        stats = {c: v.stats for c, v in searched.items()}
         return QueryResult(
             photo=str(photo),
             prior=prior.describe() if prior else None,
@@ -188,9 +221,44 @@ class Localizer:
             cell_stats=stats,
             notes=notes,
             query_xy=np.stack([query["x"], query["y"]], axis=1),
-            per_cell=per_cell,
+            per_cell={c: v.candidates for c, v in searched.items()},
+            ransac_runs=self._ransac_runs,
+            verified=verified,
             places=places,
         )
+
+    def _map(self, fn: Callable[[T], R], items: list[T]) -> list[R]:
+        """``fn`` over ``items`` on the query's threads (FLANN and OpenCV release the GIL)."""
+        if self._threads is None or len(items) < 2:
+            return [fn(item) for item in items]
+        return list(self._threads.map(fn, items))
+
+    def _verify_per_cell(
+        self, query: np.ndarray, searched: dict[int, CellVotes]
+    ) -> dict[int, list[ImageMatch]]:
+        params = self.options.match
+        cells = list(searched)
+        found = self._map(
+            lambda c: verify(query, searched[c].corr, searched[c].candidates, params), cells
+        )
+        return dict(zip(cells, found, strict=True))
+
+    def _verify_pooled(
+        self, query: np.ndarray, searched: dict[int, CellVotes], prior: Prior | None
+    ) -> tuple[dict[int, tuple[ImageMatch, list[int]]], dict[int, Place]]:
+        pooled = pool_candidates(searched)
+        worth = [c for c in pooled if c.votes >= self.options.pool.min_inliers]
+        places = self._places(sorted(c.image_id for c in worth), prior)
+        rule = StopRule(
+            top=self.options.top,
+            min_inliers=self.options.pool.min_inliers,
+            consistent_m=self.options.pool.consistent_m,
+            exhaustive=self.options.exhaustive,
+        )
+        done, self._ransac_runs = verify_pooled(
+            query, worth, searched, places, self.options.match, rule, self._map
+        )
+        return {m.image_id: (m, c.cells) for c, m in done}, places
 
     def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
         def load() -> LoadedIndex:
@@ -234,3 +302,6 @@ class Localizer:
 
     def close(self) -> None:
         self.cache.clear()
+        if self._threads is not None:
+            self._threads.shutdown()
+            self._threads = None
