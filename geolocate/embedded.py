@@ -273,7 +273,9 @@ class EmbeddedCluster:
             )
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            probe = self.root / ".write-test"
+            # One probe name per process: with a shared one, two commands starting at once
+            # removed each other's probe and failed with "No such file or directory".
+            probe = self.root / f".write-test-{os.getpid()}-{secrets.token_hex(4)}"
             probe.write_text("ok")
             probe.unlink()
         except OSError as exc:

@@ -89,6 +89,26 @@ def test_concurrent_starts_share_one_server(data_dir: Path) -> None:
         assert servers == 1
 
 
+def test_processes_preparing_one_data_dir_at_once_never_collide(data_dir: Path) -> None:
+    """The probe: two commands starting together failed with "data dir ... is not writable
+    (No such file or directory)" — both wrote and removed one shared probe file."""
+    code = (
+        "import sys; from pathlib import Path; from geolocate.embedded import EmbeddedCluster;"
+        "c = EmbeddedCluster(Path(sys.argv[1]));"
+        "[c._prepare_root() for _ in range(int(sys.argv[2]))]"
+    )
+    rounds = "40" if os.geteuid() == 0 else "400"  # as root each round also runs runuser
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, str(data_dir), rounds], stderr=subprocess.PIPE
+        )
+        for _ in range(4)
+    ]
+    errors = [proc.communicate(timeout=120)[1].decode() for proc in procs]
+    assert [proc.returncode for proc in procs] == [0, 0, 0, 0], errors
+    assert not [p for p in (data_dir / "pg").iterdir() if p.name.startswith(".write-test")]
+
+
 def test_restart_after_kill_9_with_stale_pid_file(data_dir: Path) -> None:
     cluster = EmbeddedCluster(data_dir)
     cluster.start()
