@@ -1,14 +1,16 @@
 """Connecting to the catalogue: the configured URL, or the embedded cluster."""
 
+import contextlib
 import re
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, OperationalError
 
+from geolocate import datadir
 from geolocate.config import Settings
 from geolocate.embedded import EmbeddedCluster
-from geolocate.errors import ConfigError, DatabaseUnreachable
+from geolocate.errors import ConfigError, DatabaseUnreachable, DataDirError
 
 CONNECT_TIMEOUT_S = 5
 
@@ -108,9 +110,13 @@ def open_catalogue(settings: Settings) -> Engine:
     from geolocate import schema
 
     engine = connect(settings)
-    if settings.embedded:
+    if settings.embedded:  # the cluster prepared the data folder as it started
         state = schema.state(engine)
         if state.known and not state.up_to_date:
             schema.upgrade(engine)
+    else:
+        # A read-only data folder still serves queries; a stage that writes names the problem.
+        with contextlib.suppress(DataDirError):
+            datadir.prepare(settings.data_dir)
     schema.require_current(engine)
     return engine

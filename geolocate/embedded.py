@@ -26,6 +26,7 @@ from pathlib import Path
 
 import psycopg
 
+from geolocate import datadir
 from geolocate.errors import (
     DataDirError,
     EmbeddedDatabaseError,
@@ -271,8 +272,9 @@ class EmbeddedCluster:
                 f"data dir {self.data_dir} is too deep for a Unix socket "
                 f"({len(str(socket_path))} > {MAX_SOCKET_PATH} characters): choose a shorter path"
             )
+        datadir.prepare(self.data_dir, server_group=SERVER_ACCOUNT if self.as_root else None)
         try:
-            self.root.mkdir(parents=True, exist_ok=True)
+            self.root.mkdir(exist_ok=True)
             # One probe name per process: with a shared one, two commands starting at once
             # removed each other's probe and failed with "No such file or directory".
             probe = self.root / f".write-test-{os.getpid()}-{secrets.token_hex(4)}"
