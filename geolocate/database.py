@@ -3,9 +3,10 @@
 import contextlib
 import re
 
+import psycopg
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import URL, make_url
-from sqlalchemy.exc import ArgumentError, OperationalError
+from sqlalchemy.exc import ArgumentError, DBAPIError, OperationalError
 
 from geolocate import datadir
 from geolocate.config import Settings
@@ -99,6 +100,31 @@ def _reason(exc: OperationalError) -> str:
     first = re.sub(r'^connection to server at "[^"]*"( \([^)]*\))?, port \d+ failed:\s*', "", first)
     first = re.sub(r'^connection to server on socket "[^"]*" failed:\s*', "", first)
     return first.rstrip(".") or "no answer"
+
+
+# SQLSTATEs of a server that went away: connection exceptions (class 08), and the
+# server shutting down or crashing (57P01 admin_shutdown, 57P02 crash_shutdown,
+# 57P03 cannot_connect_now).
+_GONE = ("08", "57P01", "57P02", "57P03")
+
+
+def lost_connection(exc: BaseException) -> str | None:
+    """The one-line reason when ``exc`` says the database connection died; else None.
+
+    ``exc``: a SQLAlchemy error or the psycopg error under it (also one that came back
+    from a pool worker).
+    """
+    orig = exc.orig if isinstance(exc, DBAPIError) else exc
+    if isinstance(exc, DBAPIError) and exc.connection_invalidated:
+        pass
+    elif isinstance(orig, psycopg.OperationalError):
+        state = orig.sqlstate
+        if state is not None and not state.startswith(_GONE):
+            return None
+    elif not (isinstance(orig, psycopg.InterfaceError) and "closed" in str(orig)):
+        return None
+    lines = [line.strip() for line in str(orig).splitlines() if line.strip()]
+    return (lines[0] if lines else "no answer").rstrip(".")
 
 
 def open_catalogue(settings: Settings) -> Engine:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import time
 from pathlib import Path
 
 from photos import shared_data
@@ -49,3 +50,10 @@ def prepared(engine: Engine, db_url: URL, data: Path, set_name: str, n_max: int)
     indexed = cli(db_url, data, "index", "build", "-c", set_name, "--json")
     assert indexed.exit_code == 0, indexed.output
     assert all(r["status"] == "built" for r in json.loads(indexed.stdout))
+
+
+def wait_for(condition, timeout: float = 60.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "the job never got there"
+        time.sleep(0.02)

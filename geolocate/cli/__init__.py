@@ -3,12 +3,16 @@
 from pathlib import Path
 from typing import Annotated, Any
 
+import psycopg
 import typer
 from rich.console import Console
+from rich.markup import escape
+from sqlalchemy.exc import DBAPIError
 from typer.core import TyperGroup
 
 from geolocate import __version__
 from geolocate.config import Settings
+from geolocate.database import lost_connection
 from geolocate.errors import GeolocateError
 
 err_console = Console(stderr=True)
@@ -21,8 +25,21 @@ class _Group(TyperGroup):
         try:
             return super().invoke(ctx)
         except GeolocateError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            _error(str(exc))
             raise typer.Exit(exc.exit_code) from None
+        except (DBAPIError, psycopg.Error) as exc:
+            # The server went away mid-job (stopped, crashed, network): every stage resumes
+            # from what it committed, so the advice is to re-run, not a traceback.
+            reason = lost_connection(exc)
+            if reason is None:
+                raise
+            _error(f"the database connection was lost: {reason}; re-run the command, it resumes")
+            raise typer.Exit(1) from None
+
+
+def _error(message: str) -> None:
+    # escape: a message may hold brackets ("[longitude, latitude]") that rich reads as markup
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 app = typer.Typer(
