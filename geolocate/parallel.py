@@ -1,6 +1,10 @@
 """Shared machinery of batch jobs: a bounded process pool and the progress bar."""
 
 import multiprocessing
+import os
+import select
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
 from typing import Any, TypeVar
@@ -24,8 +28,66 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-def init_worker() -> None:
+# In a pool worker: the job that started the pool (pid, and a pidfd where there are pidfds).
+_parent: tuple[int, int | None] | None = None
+
+
+def init_worker(parent_pid: int | None = None) -> None:
     cv2.setNumThreads(1)  # parallelism comes from processes; threads would oversubscribe
+    if parent_pid is not None:
+        watch_parent(parent_pid)
+
+
+def watch_parent(pid: int) -> None:
+    """End this worker the moment process ``pid`` (the job that started the pool) dies.
+
+    A kill -9 of the job leaves its workers blocked on the task queue, whose other end
+    they hold themselves, and they keep the forkserver and resource tracker alive too.
+    PR_SET_PDEATHSIG cannot help: a forkserver worker's parent is the forkserver, not the
+    job. A thread waits on a pidfd of the job instead (polls where there are no pidfds)
+    and exits the process at once: its database connections drop, so an open transaction
+    rolls back, and no task finished later is committed.
+    """
+    global _parent
+    try:
+        fd: int | None = os.pidfd_open(pid)
+    except ProcessLookupError:
+        os._exit(1)
+    except (AttributeError, OSError):  # not Linux >= 5.3
+        fd = None
+    _parent = (pid, fd)
+
+    def wait() -> None:
+        if fd is not None:
+            select.select([fd], [], [])  # readable once the process has terminated
+        else:
+            while parent_alive():
+                time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=wait, name="parent-watch", daemon=True).start()
+
+
+def parent_alive() -> bool:
+    """False in a pool worker whose job has died; True anywhere else."""
+    if _parent is None:
+        return True
+    pid, fd = _parent
+    if fd is not None:
+        return not select.select([fd], [], [], 0)[0]
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def exit_if_orphaned() -> None:
+    """Call right before a worker commits: a job killed a moment ago gets no commit."""
+    if not parent_alive():
+        os._exit(1)
 
 
 class Pool:
@@ -41,6 +103,7 @@ class Pool:
                 self.workers,
                 mp_context=multiprocessing.get_context("forkserver"),
                 initializer=init_worker,
+                initargs=(os.getpid(),),
             )
         return self
 

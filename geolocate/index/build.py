@@ -29,7 +29,7 @@ from geolocate.index.flann import (
 )
 from geolocate.index.flann import verify as verify_files
 from geolocate.index.gather import gather
-from geolocate.parallel import Pool
+from geolocate.parallel import Pool, exit_if_orphaned
 
 BUILD_LOCK_CLASS = 0x696478  # 'idx': pg_try_advisory_lock(class, cell id)
 
@@ -212,6 +212,7 @@ def _build_locked(
         index_folder(data_dir, collection_id), f"cell-{cell_id}", desc, rows, params
     )
     rel = str(folder.relative_to(data_dir))
+    exit_if_orphaned()  # the job that asked for this build was killed: commit nothing
     with engine.begin() as conn:
         old = conn.execute(
             text("SELECT path FROM cell_indexes WHERE cell_id = :c FOR UPDATE"), {"c": cell_id}
