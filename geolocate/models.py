@@ -25,6 +25,7 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
     func,
+    text,
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -72,6 +73,9 @@ class Image(Base):
             "status IN (" + ", ".join(f"'{s}'" for s in IMAGE_STATUSES) + ")", name="status"
         ),
         Index("ix_images_geom", "geom", postgresql_using="gist"),
+        # Always (nearly) empty: lets every stage check cheaply that no image lacks its
+        # projected point (schema.require_projected_points).
+        Index("ix_images_geom_missing", "collection_id", postgresql_where=text("geom IS NULL")),
     )
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
@@ -257,6 +261,12 @@ class SchemaSqlFile(Base):
     name: Mapped[str] = mapped_column(Text, primary_key=True)
     sha256: Mapped[str] = mapped_column(String(64))
     applied_at: Mapped[datetime] = mapped_column(server_default=func.now())
+    objects: Mapped[dict[str, str]] = mapped_column(
+        JSONB,
+        server_default=text("'{}'::jsonb"),
+        comment="object ('function utm_srid') -> sha256 of its definition right after "
+        "the file was applied",
+    )
 
 
 class CellIndex(Base):

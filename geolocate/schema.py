@@ -7,6 +7,7 @@ migration run ends at head, and recorded with their sha256 in ``schema_sql_files
 revision never runs a newer file against tables that do not exist yet.
 """
 
+import json
 import re
 from dataclasses import dataclass
 from importlib import resources
@@ -20,6 +21,7 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, text
 
+from geolocate import sqlobjects
 from geolocate.errors import SchemaError
 from geolocate.hashing import sha256_hex
 
@@ -98,10 +100,15 @@ def recorded_sql_files(connection: Connection) -> dict[str, str]:
 
 
 def apply_sql_files(connection: Connection) -> list[str]:
-    """(Re)apply every ``db/*.sql`` file; returns the names whose content changed."""
+    """(Re)apply every ``db/*.sql`` file; returns the names whose content changed.
+
+    Afterwards the definitions of the objects each file made are fingerprinted and
+    recorded beside its checksum (see :mod:`geolocate.sqlobjects`).
+    """
     changed = []
     recorded = recorded_sql_files(connection)
-    for path in sql_files():
+    paths = sql_files()
+    for path in paths:
         digest = sha256_hex(path)
         # Raw DBAPI cursor: a file holds many statements and may contain '%' or ':name'.
         dbapi = connection.connection.driver_connection
@@ -117,13 +124,31 @@ def apply_sql_files(connection: Connection) -> list[str]:
             ),
             {"n": path.name, "h": digest},
         )
+    for name, objects in sqlobjects.file_objects(paths).items():
+        connection.execute(
+            text("UPDATE schema_sql_files SET objects = CAST(:o AS jsonb) WHERE name = :n"),
+            {"n": name, "o": json.dumps(sqlobjects.fingerprints(connection, objects))},
+        )
     return changed
 
 
+def object_drift(connection: Connection) -> dict[str, list[str]]:
+    """File name -> its objects that were dropped or changed since it was applied."""
+    rows = connection.execute(text("SELECT name, objects FROM schema_sql_files"))
+    return sqlobjects.drift(connection, {str(r[0]): dict(r[1]) for r in rows})
+
+
 def stale_sql_files(connection: Connection) -> list[str]:
-    """Names of ``db/*.sql`` files whose current content the database does not run."""
+    """Names of ``db/*.sql`` files whose current content the database does not run.
+
+    A file is stale when its text changed since it was applied, or when an object it
+    defines was dropped or altered in the database since.
+    """
     recorded = recorded_sql_files(connection)
-    return [p.name for p in sql_files() if recorded.get(p.name) != sha256_hex(p)]
+    drifted = object_drift(connection)
+    return [
+        p.name for p in sql_files() if recorded.get(p.name) != sha256_hex(p) or p.name in drifted
+    ]
 
 
 @dataclass(frozen=True)
@@ -145,7 +170,8 @@ class SchemaState:
         if self.current is None:
             return f"empty (no schema; head is {self.head})"
         if self.at_head and self.stale_files:
-            return f"{self.current} (head; db/ files not applied: {', '.join(self.stale_files)})"
+            files = ", ".join(self.stale_files)
+            return f"{self.current} (head; db/ files changed or not in force: {files})"
         if self.at_head:
             return f"{self.current} (head)"
         if not self.known:
@@ -184,6 +210,30 @@ def require_current(engine: Engine) -> None:
     raise SchemaError(f"the database schema is {st.describe()}: run `geolocate db upgrade`")
 
 
+def require_projected_points(conn: Any, collection_id: int) -> None:
+    """Raise SchemaError if usable images of the collection lack their projected point.
+
+    ``geom`` comes from the trigger of db/110_images.sql; images stored while it was
+    missing would silently fall out of every cell. ``conn``: a SQLAlchemy or psycopg
+    connection. Re-applying the files restores the trigger and derives the points.
+    """
+    sql = (
+        "SELECT count(i.id), min(c.name) FROM images i JOIN collections c "
+        "ON c.id = i.collection_id WHERE i.collection_id = %(c)s AND i.geom IS NULL "
+        "AND i.status <> 'failed'"
+    )
+    if isinstance(conn, Connection):
+        n, name = conn.execute(text(sql.replace("%(c)s", ":c")), {"c": collection_id}).one()
+    else:
+        n, name = conn.execute(sql, {"c": collection_id}).fetchone()
+    if n:
+        raise SchemaError(
+            f"{n} images of collection {name!r} have no projected point (geom is NULL: the "
+            "trigger of db/110_images.sql was missing when they were stored): run "
+            "`geolocate db upgrade`, which restores the trigger and derives them"
+        )
+
+
 def upgrade(engine: Engine, revision: str = "head") -> None:
     st = state(engine)
     if not st.known:
@@ -211,8 +261,15 @@ def check(engine: Engine) -> list[str]:
         )
         for diff in compare_metadata(context, Base.metadata):
             problems.append(f"table definitions differ from the models: {diff}")
+        drifted = object_drift(conn)
         for name in stale_sql_files(conn):
-            problems.append(
-                f"db/{name} is not applied in its current form: run `geolocate db upgrade`"
-            )
+            if name in drifted:
+                problems.append(
+                    f"db/{name}: {', '.join(drifted[name])}: run `geolocate db upgrade` "
+                    "to re-apply it"
+                )
+            else:
+                problems.append(
+                    f"db/{name} is not applied in its current form: run `geolocate db upgrade`"
+                )
     return problems

@@ -1,7 +1,10 @@
 """The catalogue schema as SQL: constraints, triggers, views, and drift detection."""
 
+from pathlib import Path
+
 import pytest
 from sqlalchemy import Engine, text
+from sqlalchemy.engine import URL
 from sqlalchemy.exc import IntegrityError
 
 from geolocate import schema
@@ -203,3 +206,86 @@ def test_downgrade_to_base_leaves_only_postgis(engine: Engine) -> None:
         )
     assert tables <= {"spatial_ref_sys", "alembic_version"}
     assert functions == set()
+
+
+# -- drift of the db/*.sql objects: dropped or replaced by hand after the files were applied
+
+DRIFTS = {
+    "view collection_stats": "DROP VIEW collection_stats",
+    "view cell_stats": "DROP VIEW cell_stats",
+    "function cells_for_prior": "DROP FUNCTION cells_for_prior(geometry, text)",
+    "trigger images_set_projected_point": "DROP TRIGGER images_set_projected_point ON images",
+    "function utm_srid": "CREATE OR REPLACE FUNCTION utm_srid(pt geometry) RETURNS integer "
+    "LANGUAGE sql IMMUTABLE STRICT AS $$ SELECT 32633 $$",
+}
+
+
+@pytest.mark.parametrize("obj", list(DRIFTS))
+def test_check_finds_drift_in_sql_objects_and_upgrade_repairs_it(engine: Engine, obj: str) -> None:
+    with engine.begin() as conn:
+        conn.execute(text(DRIFTS[obj]))
+    problems = schema.check(engine)
+    assert len(problems) == 1, problems
+    assert obj in problems[0] and "geolocate db upgrade" in problems[0]
+    assert not schema.state(engine).up_to_date
+    schema.upgrade(engine)
+    assert schema.check(engine) == []
+
+
+def test_disabled_trigger_is_drift(engine: Engine) -> None:
+    with engine.begin() as conn:
+        conn.execute(text("ALTER TABLE images DISABLE TRIGGER images_set_projected_point"))
+    assert any("images_set_projected_point differs" in p for p in schema.check(engine))
+
+
+def test_db_check_exits_1_on_drift_and_the_embedded_catalogue_repairs_itself(
+    data_dir: Path,
+) -> None:
+    from flow import runner
+
+    from geolocate.cli import app
+
+    def run(*args: str):  # type: ignore[no-untyped-def]
+        return runner.invoke(app, ["--data-dir", str(data_dir), *args])
+
+    assert run("db", "status").exit_code == 0  # creates and migrates it
+    assert run("db", "check").exit_code == 0
+    url = run("db", "url", "--show-password").stdout.strip()
+    import psycopg
+
+    with psycopg.connect(url, autocommit=True) as conn:
+        conn.execute("DROP TRIGGER images_set_projected_point ON images")
+    check = run("db", "check")
+    assert check.exit_code == 1
+    assert "trigger images_set_projected_point is missing" in " ".join(check.output.split())
+    assert run("db", "status").exit_code == 0  # opening the catalogue re-applies db/
+    assert run("db", "check").exit_code == 0
+
+
+def test_stages_refuse_images_without_projected_point(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """The probe: with the trigger gone, cells build covered 15 of 29 images silently."""
+    from flow import cli
+
+    with engine.begin() as conn:
+        col = add_collection(conn, "c", 32633)
+        for i in range(3):
+            add_image(conn, col, f"{i}.jpg", LUND[0] + i * 0.001, LUND[1])
+        conn.execute(text("ALTER TABLE images DISABLE TRIGGER images_set_projected_point"))
+        add_image(conn, col, "late.jpg", *LUND)
+        conn.execute(text("ALTER TABLE images ENABLE TRIGGER images_set_projected_point"))
+    for args in (
+        ("cells", "build", "-c", "c", "--n-max", "2"),
+        ("cells", "build", "-c", "c", "--scheme", "fixed", "--radius", "500"),
+        ("index", "build", "-c", "c"),
+    ):
+        result = cli(db_url, tmp_path, *args)
+        assert result.exit_code == 1, (args, result.output)
+        message = " ".join(result.output.split())
+        assert "1 images of collection 'c' have no projected point" in message, args
+        assert "geolocate db upgrade" in message
+    schema.upgrade(engine)  # re-applies db/110_images.sql, which derives the point
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM images WHERE geom IS NULL")).scalar() == 0
+    assert cli(db_url, tmp_path, "cells", "build", "-c", "c", "--n-max", "2").exit_code == 0

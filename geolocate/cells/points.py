@@ -24,6 +24,7 @@ import psycopg
 from sqlalchemy import Connection, Engine
 
 from geolocate.cells.geometry import covered_radius
+from geolocate.schema import require_projected_points
 
 STAGING_SCHEMA = "cell_staging"
 USABLE = "status <> 'failed'"
@@ -242,6 +243,7 @@ def scratch(engine: Engine, collection_id: int, *, staged: bool) -> Iterator[Scr
         raw = driver(conn)
         raw.autocommit = True
         try:
+            require_projected_points(raw, collection_id)  # never leave such images out
             raw.execute(
                 f"CREATE UNLOGGED TABLE {made.results} "
                 "(id integer PRIMARY KEY, n integer, f bigint, ids integer[])"

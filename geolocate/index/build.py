@@ -30,6 +30,7 @@ from geolocate.index.flann import (
 from geolocate.index.flann import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool, exit_if_orphaned
+from geolocate.schema import require_projected_points
 
 BUILD_LOCK_CLASS = 0x696478  # 'idx': pg_try_advisory_lock(class, cell id)
 
@@ -134,6 +135,7 @@ def plan(
     (sizes and sha256): a damaged one is rebuilt.
     """
     with engine.connect() as conn:
+        require_projected_points(conn, collection_id)
         cells = set_cells(conn, collection_id, cell_set_id)
         if not cells:
             if cell_set_id is not None:
