@@ -1,6 +1,7 @@
 """`geolocate db`: the catalogue database — embedded cluster and schema migrations."""
 
 import json
+from collections import Counter
 from typing import Annotated, Any
 
 import typer
@@ -8,6 +9,7 @@ from rich.console import Console
 from sqlalchemy import text
 from sqlalchemy.engine import make_url
 
+from geolocate import downgrade as downgrades
 from geolocate import schema
 from geolocate.cli.context import settings_of
 from geolocate.config import Settings
@@ -132,14 +134,36 @@ def upgrade(
     out.print(f"schema at {schema.state(engine).describe()}")
 
 
-@app.command()
+@app.command(context_settings={"ignore_unknown_options": True})
 def downgrade(
     ctx: typer.Context,
-    revision: Annotated[str, typer.Argument(help="Target revision: an id, -1, or base.")],
+    revision: Annotated[
+        str, typer.Argument(help="Target revision: an id (0003), -1 (one step), or base.")
+    ],
+    yes: Annotated[
+        bool,
+        typer.Option(
+            "--yes", help="Delete the rows (and the files they name) that the downgrade drops."
+        ),
+    ] = False,
 ) -> None:
-    """Migrate the catalogue down to REVISION. Example: geolocate db downgrade -1"""
-    engine = connect(settings_of(ctx))
-    schema.downgrade(engine, revision)
+    """Migrate the catalogue down to REVISION. Example: geolocate db downgrade -1
+
+    A downgrade that would delete catalogue rows (or columns of them) is refused, naming
+    how many rows of which tables, unless --yes: then the index folders, feature shards
+    and evaluation folders those rows named are removed from the data folder too. With
+    the embedded database, the next command migrates it back to head, empty.
+    """
+    settings = settings_of(ctx)
+    engine = connect(settings)
+    loss = downgrades.downgrade(engine, revision, allow_loss=yes)
+    if not loss.empty:
+        out.print(f"deleted {loss.describe()}")
+    removed = downgrades.remove_files(settings.data_dir, loss.files)
+    if removed:
+        kinds = Counter(p.relative_to(settings.data_dir.resolve()).parts[0] for p in removed)
+        listed = ", ".join(f"{n} from {kind}/" for kind, n in sorted(kinds.items()))
+        out.print(f"removed {listed} of {settings.data_dir}")
     out.print(f"schema at {schema.state(engine).describe()}")
 
 
