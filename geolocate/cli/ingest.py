@@ -1,6 +1,7 @@
 """`geolocate ingest` and `geolocate features`: photos into the catalogue and feature store."""
 
 import json
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -26,8 +27,8 @@ out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 features_app = typer.Typer(
-    help="Feature store: extract SIFT features for registered images.\n\n"
-    "Example: geolocate features extract --collection lund",
+    help="Feature store: extract SIFT features for registered images, repair damaged "
+    "shards.\n\nExample: geolocate features extract --collection lund",
     no_args_is_help=True,
 )
 
@@ -152,6 +153,57 @@ def extract(
         progress=not quiet and not as_json,
     )
     _finish(extract_pending(engine, settings.data_dir, options), as_json)
+
+
+@features_app.command("repair")
+def repair(
+    ctx: typer.Context,
+    collection: Collection = "default",
+    workers: Workers = 0,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+) -> None:
+    """Re-extract the features of images whose feature shard is missing or damaged.
+
+    Every shard of the collection is checked against its checksum; the images of a bad
+    one are read again from their photos with the collection's feature settings (same
+    image ids, so cells and indexes stay valid) and the bad shard is dropped. Photos that
+    are gone or changed are listed and keep no features (exit code 3): restore them and
+    run `geolocate features extract`. Then `geolocate index build --cells all` rebuilds.
+
+    Example: geolocate features repair --collection lund
+    """
+    from geolocate.features.repair import repair as run_repair
+    from geolocate.parallel import counted_task, progress_bar
+
+    settings = settings_of(ctx)
+    engine = open_catalogue(settings)
+    with progress_bar(not quiet and not as_json) as progress:
+        advance, start = counted_task(progress, "re-extracting")
+        report = run_repair(
+            engine, settings.data_dir, collection, workers or os.cpu_count() or 1, start, advance
+        )
+    if as_json:
+        typer.echo(json.dumps(report.as_dict()))
+    else:
+        for path, why in report.damaged.items():
+            out.print(f"shard {path}: {why}")
+        if not report.damaged:
+            out.print(f"every feature shard of {collection!r} matches its checksum")
+        else:
+            out.print(
+                f"re-extracted {report.repaired} images ({report.features} features); "
+                f"{len(report.gone)} photos gone"
+            )
+        for path, why in report.gone:
+            err.print(f"photo gone: {path}: {why}")
+        if report.gone:
+            err.print(
+                "those images keep their rows without features: restore the photos and run "
+                f"`geolocate features extract -c {collection}`"
+            )
+    if report.gone:
+        raise typer.Exit(EXIT_SOME_FAILED)
 
 
 def _finish(summary: IngestSummary, as_json: bool) -> None:

@@ -70,11 +70,15 @@ def open_shard(data_dir: Path, rel_path: str, sha256: str | None = None) -> np.n
     """Memory-map a shard; with ``sha256``, verify its content first."""
     path = data_dir / rel_path
     if not path.is_file():
-        raise CorruptShard(f"feature shard {path} is missing: re-run `geolocate features extract`")
+        raise CorruptShard(
+            f"feature shard {path} is missing: run `geolocate features repair` on its "
+            "collection, which re-extracts its images' features from their photos"
+        )
     if sha256 is not None and sha256_hex(path) != sha256:
         raise CorruptShard(
-            f"feature shard {path} does not match its checksum: it is damaged; "
-            "re-run `geolocate features extract` after removing it"
+            f"feature shard {path} does not match its checksum: it is damaged; run "
+            "`geolocate features repair` on its collection, which re-extracts its images' "
+            "features from their photos"
         )
     try:
         array: np.ndarray = np.load(path, mmap_mode="r", allow_pickle=False)
