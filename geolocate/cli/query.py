@@ -147,12 +147,14 @@ def query(
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
     )
+    # A bad prior is bad arguments: refused before the catalogue is opened.
+    fixed = _prior(prior, prior_bbox, prior_geojson)
     engine = open_catalogue(settings)
     localizer = Localizer(engine, settings.data_dir, collection, options)
     photos = [photo] if photo is not None else _batch_photos(batch)  # type: ignore[arg-type]
     failed = 0
     for path in photos:
-        the_prior = _prior(path, prior, prior_bbox, prior_geojson, prior_exif)
+        the_prior = priors.from_exif(path, prior_exif) if prior_exif is not None else fixed
         try:
             if not path.is_file():
                 raise RejectedItem("missing", f"{path}: no such photo")
@@ -187,17 +189,13 @@ def _batch_photos(batch: Path) -> list[Path]:
     raise ConfigError(f"--batch {batch}: not a folder or a file listing photos")
 
 
-def _prior(
-    photo: Path, circle: str | None, bbox: str | None, geojson: Path | None, exif: float | None
-) -> priors.Prior | None:
+def _prior(circle: str | None, bbox: str | None, geojson: Path | None) -> priors.Prior | None:
     if circle is not None:
         return priors.circle(circle)
     if bbox is not None:
         return priors.bbox(bbox)
     if geojson is not None:
         return priors.geojson_file(geojson)
-    if exif is not None:
-        return priors.from_exif(photo, exif)
     return None
 
 

@@ -6,6 +6,7 @@ are measured in the collection's metric SRID), rather than a polygon approximati
 """
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from PIL import Image
 
 from geolocate.errors import ConfigError, RejectedItem
 from geolocate.ingest.exif import check_position, gps_position
+from geolocate.query import geojson
 
 
 @dataclass(frozen=True)
@@ -35,15 +37,22 @@ def _numbers(text: str, count: int, form: str) -> list[float]:
         values = []
     if len(values) != count:
         raise ConfigError(f"prior {text!r} is not of the form {form}")
+    for part, value in zip(parts, values, strict=True):
+        if not math.isfinite(value):
+            raise ConfigError(f"prior {text!r}: {part} is not a finite number")
     return values
+
+
+def _radius(radius: float, what: str) -> None:
+    if not math.isfinite(radius) or radius <= 0:
+        raise ConfigError(f"{what} {radius} must be a positive, finite number of metres")
 
 
 def circle(text: str) -> Prior:
     """``LAT,LON,RADIUS_M``."""
     lat, lon, radius = _numbers(text, 3, "LAT,LON,RADIUS_M (e.g. 55.698,13.195,500)")
     _check(lat, lon, text)
-    if radius <= 0:
-        raise ConfigError(f"prior radius {radius} must be positive metres")
+    _radius(radius, "prior radius")
     point = json.dumps({"type": "Point", "coordinates": [lon, lat]})
     return Prior(point, radius, f"within {radius:g} m of {lat:.6f},{lon:.6f}")
 
@@ -60,33 +69,22 @@ def bbox(text: str) -> Prior:
 
 
 def geojson_file(path: Path) -> Prior:
-    """A GeoJSON geometry, Feature or FeatureCollection (its geometries' union) in WGS84."""
+    """A GeoJSON Polygon or MultiPolygon, Feature or FeatureCollection (their union), WGS84.
+
+    Geometries without area (Point, LineString) are refused: nothing lies inside them. A
+    point with a radius is the circle prior, LAT,LON,RADIUS_M.
+    """
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"prior file {path}: not readable GeoJSON ({exc})") from None
-    geoms = []
-    if data.get("type") == "FeatureCollection":
-        geoms = [f.get("geometry") for f in data.get("features", [])]
-    elif data.get("type") == "Feature":
-        geoms = [data.get("geometry")]
-    else:
-        geoms = [data]
-    geoms = [
-        g
-        for g in geoms
-        if isinstance(g, dict) and ("coordinates" in g or g.get("type") == "GeometryCollection")
-    ]
-    if not geoms:
-        raise ConfigError(f"prior file {path}: holds no GeoJSON geometry")
-    geometry = geoms[0] if len(geoms) == 1 else {"type": "GeometryCollection", "geometries": geoms}
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"prior file {path}: not readable ({exc})") from None
+    geometry = geojson.parse(text, f"prior file {path}")
     return Prior(json.dumps(geometry), 0.0, f"GeoJSON {path.name}")
 
 
 def from_exif(photo: Path, radius_m: float) -> Prior:
     """The photo's own EXIF GPS position, as a circle of ``radius_m``."""
-    if radius_m <= 0:
-        raise ConfigError(f"--prior-exif radius {radius_m} must be positive metres")
+    _radius(radius_m, "--prior-exif radius")
     try:
         with Image.open(photo) as img:
             position = gps_position(img, photo)
