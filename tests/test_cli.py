@@ -174,3 +174,42 @@ def test_unwritable_data_dir_is_named(tmp_path: Path) -> None:
     blocker.write_text("")
     result = geolocate("--data-dir", str(blocker / "sub"), "db", "status")
     assert_one_line_error(result, str(blocker / "sub"), "not writable")
+
+
+def test_synth_positions_into_a_missing_folder_is_one_line() -> None:
+    result = geolocate("synth", "positions", "/nonexistent/x.csv", "--count", "10")
+    assert_one_line_error(result, "cannot write /nonexistent/x.csv", "no such file or directory")
+    assert result.returncode == 2
+
+
+def test_db_url_over_tcp_says_how_psql_gets_the_password(data_dir: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a free port for the embedded server's TCP listener
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {"GEOLOCATE_DATA_DIR": str(data_dir), "GEOLOCATE_EMBEDDED_TCP_PORT": str(port)}
+    masked = geolocate("db", "url", env=env)
+    assert masked.returncode == 0, masked.stderr
+    assert ":***@127.0.0.1:" in masked.stdout
+    assert "--show-password" in masked.stderr and ".pgpass" in masked.stderr
+    with pytest.raises(psycopg.OperationalError):
+        psycopg.connect(masked.stdout.strip(), connect_timeout=5)
+    shown = geolocate("db", "url", "--show-password", env=env)
+    assert shown.stderr == ""
+    with psycopg.connect(shown.stdout.strip()) as conn:  # what the hint says works
+        assert conn.execute("SELECT count(*) FROM collections").fetchone() == (0,)
+
+
+def test_ingest_names_the_option_that_raises_the_pixel_limit(db_url: URL, tmp_path: Path) -> None:
+    from photos import bomb
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    bomb(folder / "bomb.png")
+    result = geolocate(
+        "--database-url", url_arg(db_url), "--data-dir", str(tmp_path / "d"), "ingest",
+        str(folder), "-q",
+    )  # fmt: skip
+    assert result.returncode == 3, result.stderr
+    assert "failed (too-large)" in result.stderr and "--max-pixels" in result.stderr

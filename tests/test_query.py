@@ -5,7 +5,7 @@ import shutil
 from pathlib import Path
 
 from flow import cli, metres, prepared, runner
-from photos import manifest, shared_data
+from photos import bomb, manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
@@ -154,6 +154,10 @@ def test_missing_steps_and_bad_input_are_one_line_errors(
     assert cli(db_url, tmp_path, "index", "build", "-c", "lund").exit_code == 0
     bad_prior = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--prior", "55.7,13.2")
     assert bad_prior.exit_code == 2 and "LAT,LON,RADIUS_M" in bad_prior.output
+    huge = bomb(tmp_path / "huge.png")
+    too_large = cli(db_url, tmp_path, "query", str(huge), "-c", "lund")
+    assert too_large.exit_code == 1 and "exceeds the 120 MP limit" in too_large.output
+    assert "--max-pixels" not in too_large.output  # query has no such option
     not_photo = tmp_path / "notes.jpg"
     not_photo.write_text("hello")
     bad_photo = cli(db_url, tmp_path, "query", str(not_photo), "-c", "lund")

@@ -22,6 +22,7 @@ app = typer.Typer(
     no_args_is_help=True,
 )
 out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def _embedded_only(settings: Settings, command: str) -> None:
@@ -107,6 +108,10 @@ def url(
 ) -> None:
     """Print the catalogue's connection URL (usable by psql and as GEOLOCATE_DATABASE_URL).
 
+    The embedded database on its Unix socket needs no password. Over TCP
+    (GEOLOCATE_EMBEDDED_TCP_PORT) or with an external URL the password is shown as ***
+    unless --show-password (or keep it in ~/.pgpass).
+
     Example: psql "$(geolocate db url)"
     """
     settings = settings_of(ctx)
@@ -118,6 +123,14 @@ def url(
         open_catalogue(settings)
         parsed = make_url(cluster.url())
     typer.echo(parsed.render_as_string(hide_password=not show_password))
+    if parsed.password and not show_password:
+        where = (
+            f", or read it from {cluster_for(settings).password_file}" if settings.embedded else ""
+        )
+        err.print(
+            'the password is shown as ***, which psql cannot use: psql "$(geolocate db url '
+            f'--show-password)", or put it in ~/.pgpass{where}'
+        )
 
 
 @app.command()

@@ -224,5 +224,7 @@ def _finish(summary: IngestSummary, as_json: bool) -> None:
             err.print(f"failed ({error.reason}): {error}")
         if len(summary.failures) > 20:
             err.print(f"... and {len(summary.failures) - 20} more: geolocate ingest --report")
+        if "too-large" in summary.failed_by_reason:
+            err.print("photos over the pixel limit: raise it with --max-pixels if they are genuine")
     if summary.exit_code:
         raise typer.Exit(EXIT_SOME_FAILED)

@@ -7,6 +7,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from geolocate.errors import ConfigError
 from geolocate.synth.geo import parse_origin
 
 app = typer.Typer(
@@ -98,9 +99,14 @@ def positions(
     where = parse_origin(origin)
     with _progress() as bar:
         task = bar.add_task("positions", total=max(count, 0))
-        layout = write_positions(
-            out_csv, count, seed, where, extent_km, lambda n: bar.advance(task, n)
-        )
+        try:
+            layout = write_positions(
+                out_csv, count, seed, where, extent_km, lambda n: bar.advance(task, n)
+            )
+        except OSError as exc:
+            raise ConfigError(
+                f"cannot write {out_csv} ({exc.strerror or exc}): check that its folder exists"
+            ) from None
     out.print(
         f"{count} positions on {layout.n_points} sample points in a "
         f"{layout.extent_m / 1000:g} km square, {len(layout.cores)} urban cores: {out_csv}"

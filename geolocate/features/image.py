@@ -43,8 +43,9 @@ def open_image(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Image:
         img.close()
         raise RejectedItem(
             "too-large",
+            # No flag named here: ingest can raise the limit (its CLI says how), query cannot.
             f"{path}: {w}x{h} = {w * h / 1e6:.0f} MP exceeds the {max_pixels / 1e6:.0f} MP limit "
-            "(raise --max-pixels if it is a genuine photo)",
+            "on decoded pixels (a guard against decompression bombs)",
         )
     return img
 
