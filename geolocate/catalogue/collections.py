@@ -9,7 +9,13 @@ from typing import Any
 import psycopg
 
 from geolocate.catalogue.sql import DB, driver, one, rows, scalar
-from geolocate.errors import CollectionNotFound, ConfigError, InvalidOption, NotReady
+from geolocate.errors import (
+    CollectionNotFound,
+    ConfigError,
+    InvalidOption,
+    NotReady,
+    SchemaError,
+)
 
 _COLUMNS = "id, name, srid, feature_params"
 
@@ -76,6 +82,28 @@ def usable_images(conn: DB, collection: Collection) -> int:
             {"c": collection.id},
         )
     )
+
+
+def require_projected_points(conn: DB, collection_id: int) -> None:
+    """Raise SchemaError if usable images of the collection lack their projected point.
+
+    ``geom`` comes from the trigger of db/110_images.sql; images stored while it was
+    missing would silently fall out of every cell. Re-applying the files restores the
+    trigger and derives the points.
+    """
+    row = one(
+        conn,
+        "SELECT count(i.id) AS n, min(c.name) AS name FROM images i JOIN collections c "
+        f"ON c.id = i.collection_id WHERE i.collection_id = %(c)s AND i.geom IS NULL "
+        f"AND i.{USABLE}",
+        {"c": collection_id},
+    )
+    if row is not None and row.n:
+        raise SchemaError(
+            f"{row.n} images of collection {row.name!r} have no projected point (geom is "
+            "NULL: the trigger of db/110_images.sql was missing when they were stored): run "
+            "`geolocate db upgrade`, which restores the trigger and derives them"
+        )
 
 
 def image_counts(conn: DB, collection: Collection) -> dict[str, int]:

@@ -1,6 +1,7 @@
 """`geolocate db`: the catalogue database — embedded cluster and schema migrations."""
 
 import json
+from collections import Counter
 from typing import Annotated, Any
 
 import typer
@@ -8,6 +9,7 @@ from rich.console import Console
 from sqlalchemy import text
 from sqlalchemy.engine import make_url
 
+from geolocate import downgrade as downgrades
 from geolocate import schema
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
@@ -22,6 +24,7 @@ app = typer.Typer(
     no_args_is_help=True,
 )
 out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def _embedded_only(settings: Settings, command: str) -> None:
@@ -107,6 +110,10 @@ def url(
 ) -> None:
     """Print the catalogue's connection URL (usable by psql and as GEOLOCATE_DATABASE_URL).
 
+    The embedded database on its Unix socket needs no password. Over TCP
+    (GEOLOCATE_EMBEDDED_TCP_PORT) or with an external URL the password is shown as ***
+    unless --show-password (or keep it in ~/.pgpass).
+
     Example: psql "$(geolocate db url)"
     """
     settings = settings_of(ctx)
@@ -118,6 +125,14 @@ def url(
         open_catalogue(settings)
         parsed = make_url(cluster.url())
     typer.echo(parsed.render_as_string(hide_password=not show_password))
+    if parsed.password and not show_password:
+        where = (
+            f", or read it from {cluster_for(settings).password_file}" if settings.embedded else ""
+        )
+        err.print(
+            'the password is shown as ***, which psql cannot use: psql "$(geolocate db url '
+            f'--show-password)", or put it in ~/.pgpass{where}'
+        )
 
 
 @app.command()
@@ -134,14 +149,36 @@ def upgrade(
     out.print(f"schema at {schema.state(engine).describe()}")
 
 
-@app.command()
+@app.command(context_settings={"ignore_unknown_options": True})
 def downgrade(
     ctx: typer.Context,
-    revision: Annotated[str, typer.Argument(help="Target revision: an id, -1, or base.")],
+    revision: Annotated[
+        str, typer.Argument(help="Target revision: an id (0003), -1 (one step), or base.")
+    ],
+    yes: Annotated[
+        bool,
+        typer.Option(
+            "--yes", help="Delete the rows (and the files they name) that the downgrade drops."
+        ),
+    ] = False,
 ) -> None:
-    """Migrate the catalogue down to REVISION. Example: geolocate db downgrade -1"""
-    engine = connect(settings_of(ctx))
-    schema.downgrade(engine, revision)
+    """Migrate the catalogue down to REVISION. Example: geolocate db downgrade -1
+
+    A downgrade that would delete catalogue rows (or columns of them) is refused, naming
+    how many rows of which tables, unless --yes: then the index folders, feature shards
+    and evaluation folders those rows named are removed from the data folder too. With
+    the embedded database, the next command migrates it back to head, empty.
+    """
+    settings = settings_of(ctx)
+    engine = connect(settings)
+    loss = downgrades.downgrade(engine, revision, allow_loss=yes)
+    if not loss.empty:
+        out.print(f"deleted {loss.describe()}")
+    removed = downgrades.remove_files(settings.data_dir, loss.files)
+    if removed:
+        kinds = Counter(p.relative_to(settings.data_dir.resolve()).parts[0] for p in removed)
+        listed = ", ".join(f"{n} from {kind}/" for kind, n in sorted(kinds.items()))
+        out.print(f"removed {listed} of {settings.data_dir}")
     out.print(f"schema at {schema.state(engine).describe()}")
 
 

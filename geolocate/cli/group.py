@@ -8,10 +8,14 @@ becomes the flag the user typed (``--n-max``) and the step the command to run.
 
 from typing import Any
 
+import psycopg
 import typer
 from rich.console import Console
+from rich.markup import escape
+from sqlalchemy.exc import DBAPIError
 from typer.core import TyperGroup
 
+from geolocate.database import lost_connection
 from geolocate.errors import GeolocateError, InvalidOption, NotReady
 
 err_console = Console(stderr=True)
@@ -33,9 +37,21 @@ class Group(TyperGroup):
         try:
             return super().invoke(ctx)
         except GeolocateError as exc:
-            line = message(exc, ctx.meta.get(_LEAF))
-            err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+            _error(message(exc, ctx.meta.get(_LEAF)))
             raise typer.Exit(exc.exit_code) from None
+        except (DBAPIError, psycopg.Error) as exc:
+            # The server went away mid-job (stopped, crashed, network): every stage resumes
+            # from what it committed, so the advice is to re-run, not a traceback.
+            reason = lost_connection(exc)
+            if reason is None:
+                raise
+            _error(f"the database connection was lost: {reason}; re-run the command, it resumes")
+            raise typer.Exit(1) from None
+
+
+def _error(line: str) -> None:
+    # escape: a message may hold brackets ("[longitude, latitude]") that rich reads as markup
+    err_console.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
 
 
 def message(exc: GeolocateError, command: Any) -> str:

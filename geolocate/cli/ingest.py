@@ -23,6 +23,7 @@ from geolocate.ingest.pipeline import (
     extract_pending,
 )
 from geolocate.ingest.pipeline import ingest as run_ingest
+from geolocate.parallel import workers_or_all
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -30,8 +31,8 @@ err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 features_app = typer.Typer(
     cls=Group,
-    help="Feature store: extract SIFT features for registered images.\n\n"
-    "Example: geolocate features extract --collection lund",
+    help="Feature store: extract SIFT features for registered images, repair damaged "
+    "shards.\n\nExample: geolocate features extract --collection lund",
     no_args_is_help=True,
 )
 
@@ -155,6 +156,52 @@ def extract(
     _finish(summary, as_json)
 
 
+@features_app.command("repair")
+def repair(
+    ctx: typer.Context,
+    collection: Collection = "default",
+    workers: Workers = 0,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+) -> None:
+    """Re-extract the features of images whose feature shard is missing or damaged.
+
+    Every shard of the collection is checked against its checksum; the images of a bad
+    one are read again from their photos with the collection's feature settings (same
+    image ids, so cells and indexes stay valid) and the bad shard is dropped. Photos that
+    are gone or changed are listed and keep no features (exit code 3): restore them and
+    run `geolocate features extract`. Then `geolocate index build --cells all` rebuilds.
+
+    Example: geolocate features repair --collection lund
+    """
+    from geolocate.features.repair import repair as run_repair
+
+    ws = Workspace.open(settings_of(ctx), collection)
+    with Reporter(quiet=quiet or as_json) as progress:
+        report = run_repair(ws, workers_or_all(workers), progress)
+    if as_json:
+        typer.echo(json.dumps(report.as_dict()))
+    else:
+        for path, why in report.damaged.items():
+            out.print(f"shard {path}: {why}")
+        if not report.damaged:
+            out.print(f"every feature shard of {collection!r} matches its checksum")
+        else:
+            out.print(
+                f"re-extracted {report.repaired} images ({report.features} features); "
+                f"{len(report.gone)} photos gone"
+            )
+        for path, why in report.gone:
+            err.print(f"photo gone: {path}: {why}")
+        if report.gone:
+            err.print(
+                "those images keep their rows without features: restore the photos and run "
+                f"`geolocate features extract -c {collection}`"
+            )
+    if report.gone:
+        raise typer.Exit(EXIT_SOME_FAILED)
+
+
 def _finish(summary: IngestSummary, as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps(summary.as_dict()))
@@ -173,5 +220,7 @@ def _finish(summary: IngestSummary, as_json: bool) -> None:
             err.print(f"failed ({error.reason}): {error}")
         if len(summary.failures) > 20:
             err.print(f"... and {len(summary.failures) - 20} more: geolocate ingest --report")
+        if "too-large" in summary.failed_by_reason:
+            err.print("photos over the pixel limit: raise it with --max-pixels if they are genuine")
     if summary.exit_code:
         raise typer.Exit(EXIT_SOME_FAILED)

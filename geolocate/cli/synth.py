@@ -8,6 +8,7 @@ from rich.console import Console
 
 from geolocate.cli.group import Group
 from geolocate.cli.progress import Reporter
+from geolocate.errors import ConfigError
 from geolocate.synth.geo import parse_origin
 
 app = typer.Typer(
@@ -108,7 +109,14 @@ def positions(
 
     where = parse_origin(origin)
     with Reporter() as progress:
-        layout = write_positions(out_csv, count, seed, where, extent_km, progress, density_contrast)
+        try:
+            layout = write_positions(
+                out_csv, count, seed, where, extent_km, progress, density_contrast
+            )
+        except OSError as exc:
+            raise ConfigError(
+                f"cannot write {out_csv} ({exc.strerror or exc}): check that its folder exists"
+            ) from None
     urban, rural = density_per_km2(layout)
     out.print(
         f"{count} positions on {layout.n_points} sample points in a "

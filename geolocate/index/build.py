@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 from sqlalchemy import Connection, Engine, text
 
 from geolocate.catalogue import cellsets, collections, locks
+from geolocate.catalogue.collections import require_projected_points
 from geolocate.catalogue.locks import Lock
 from geolocate.database import make_engine, parse_url
 from geolocate.errors import InvalidOption, NotReady
@@ -32,7 +33,7 @@ from geolocate.index.flann import (
 )
 from geolocate.index.flann import verify as verify_files
 from geolocate.index.gather import gather
-from geolocate.parallel import Pool, workers_or_all
+from geolocate.parallel import Pool, exit_if_orphaned, workers_or_all
 from geolocate.progress import Event, Progress, silent
 from geolocate.workspace import Workspace
 
@@ -118,6 +119,7 @@ def plan(ws: Workspace, options: IndexOptions) -> list[tuple[int, str]]:
     which, params = options.which, options.params
     with ws.engine.connect() as conn:
         col = collections.require(conn, ws.collection)
+        require_projected_points(conn, col.id)
         cell_set = cellsets.get(conn, col, options.cell_set_id)
         cells = cellsets.cells(conn, cell_set.id)
         if not cells:
@@ -213,6 +215,7 @@ def _build_locked(
         index_folder(data_dir, collection_id), f"cell-{cell_id}", desc, rows, params
     )
     rel = str(folder.relative_to(data_dir))
+    exit_if_orphaned()  # the job that asked for this build was killed: commit nothing
     with engine.begin() as conn:
         old = conn.execute(
             text("SELECT path FROM cell_indexes WHERE cell_id = :c FOR UPDATE"), {"c": cell_id}
