@@ -174,7 +174,7 @@ def repair(
 
     Example: geolocate features repair --collection lund
     """
-    from geolocate.features.repair import repair as run_repair
+    from geolocate.ingest.repair import repair as run_repair
 
     ws = Workspace.open(settings_of(ctx), collection)
     with Reporter(quiet=quiet or as_json) as progress:

@@ -110,6 +110,25 @@ class BatchOutcome:
     duplicates: list[tuple[str, str]]  # (path, path of the same content already stored)
 
 
+def register_shard(conn: Connection, collection_id: int, shard: WrittenShard) -> int:
+    """The catalogue row of a durable shard file (in the caller's transaction); its id."""
+    return int(
+        conn.execute(
+            text(
+                "INSERT INTO feature_shards (collection_id, path, n_features, n_bytes, sha256) "
+                "VALUES (:c, :p, :n, :b, :h) RETURNING id"
+            ),
+            {
+                "c": collection_id,
+                "p": shard.path,
+                "n": shard.n_features,
+                "b": shard.n_bytes,
+                "h": shard.sha256,
+            },
+        ).scalar_one()
+    )
+
+
 def commit_features(
     conn: Connection,
     collection_id: int,
@@ -121,19 +140,7 @@ def commit_features(
     ``items``: (scanned photo, number of features, first row in the shard). Rows registered
     earlier without features (positions only) are completed; new photos are inserted.
     """
-    shard_id = conn.execute(
-        text(
-            "INSERT INTO feature_shards (collection_id, path, n_features, n_bytes, sha256) "
-            "VALUES (:c, :p, :n, :b, :h) RETURNING id"
-        ),
-        {
-            "c": collection_id,
-            "p": shard.path,
-            "n": shard.n_features,
-            "b": shard.n_bytes,
-            "h": shard.sha256,
-        },
-    ).scalar_one()
+    shard_id = register_shard(conn, collection_id, shard)
     _stage(conn, (_staged_row(s, n, off) for s, n, off in items))
     params = {"c": collection_id, "shard": shard_id}
     completed = (

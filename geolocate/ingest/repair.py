@@ -28,6 +28,7 @@ from geolocate.features.image import DEFAULT_MAX_PIXELS, load_gray
 from geolocate.features.sift import extract
 from geolocate.features.store import CorruptShard, open_shard, write_shard
 from geolocate.hashing import file_sha256, sha256_hex
+from geolocate.ingest.catalogue import register_shard
 from geolocate.parallel import Pool
 from geolocate.progress import Event, Progress, silent
 from geolocate.workspace import Workspace
@@ -191,19 +192,7 @@ def _commit(
     shard = write_shard(data_dir, collection_id, features)  # durable before the rows
     offsets = np.cumsum([0] + [len(f) for _, f in batch[:-1]])
     with engine.begin() as conn:
-        shard_id = conn.execute(
-            text(
-                "INSERT INTO feature_shards (collection_id, path, n_features, n_bytes, sha256) "
-                "VALUES (:c, :p, :n, :b, :h) RETURNING id"
-            ),
-            {
-                "c": collection_id,
-                "p": shard.path,
-                "n": shard.n_features,
-                "b": shard.n_bytes,
-                "h": shard.sha256,
-            },
-        ).scalar_one()
+        shard_id = register_shard(conn, collection_id, shard)
         moved = conn.execute(
             text(
                 "UPDATE images i SET shard_id = :s, shard_offset = u.off, n_features = u.n "
