@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.table import Column, Table
 
 from geolocate.cli.context import settings_of
+from geolocate.cli.differences import print_differences
 from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
@@ -325,6 +326,4 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
         table.add_row(measure, *values)
     out.print(table)
     out.print(INTERVAL_NOTE, markup=False)
-    out.print(paired.difference_table(comparisons, [m for m, _ in rows]))
-    for line in paired.difference_columns(comparisons)[2]:
-        out.print(f"note: {line}", markup=False)
+    print_differences(out, comparisons, [m for m, _ in rows])

@@ -7,6 +7,7 @@ import typer
 from rich.console import Console
 from rich.table import Column, Table
 
+from geolocate.cli.differences import print_differences
 from geolocate.cli.progress import Reporter
 from geolocate.evaluate import paired
 from geolocate.evaluate import schemes as api
@@ -67,9 +68,7 @@ def run_schemes(
         table.add_row(measure, *values)
     out.print(table)
     if comparisons:
-        out.print(paired.difference_table(comparisons, [m for m, _ in rows]))
-        for line in paired.difference_columns(comparisons)[2]:
-            out.print(f"note: {line}", markup=False)
+        print_differences(out, comparisons, [m for m, _ in rows])
     for r in report.runs:
         out.print(f"{r.scheme}: run {r.job.run_id} ({r.label}), files in {r.job.out_dir}")
     for f in report.plots:

@@ -193,24 +193,6 @@ def difference_columns(
     return titles, cells, notes
 
 
-def difference_table(comparisons: Sequence[Comparison], measures: Sequence[str]) -> Any:
-    """A rich table: one row per measure that has a difference, one column per comparison.
-
-    Printed under the table of the runs themselves, so that one stays as narrow as it was.
-    """
-    from rich.table import Column, Table
-
-    titles, cells, _ = difference_columns(comparisons)
-    base = comparisons[0].base if comparisons else ""
-    table = Table(
-        Column("measure", no_wrap=True), *titles, title=f"paired differences against {base}"
-    )
-    for m in measures:
-        if m in cells:
-            table.add_row(m, *cells[m])
-    return table
-
-
 def method_note() -> str:
     return (
         f"differences: paired bootstrap over the shared queries ({RESAMPLES:,} resamples, "
