@@ -47,6 +47,13 @@ def workers_of(proc: psutil.Process) -> list[psutil.Process]:
     return [p for p in proc.children(recursive=True) if p.ppid() != proc.pid]
 
 
+def _status(proc: psutil.Process) -> str | None:
+    try:
+        return str(proc.status())
+    except psutil.NoSuchProcess:
+        return None
+
+
 def kill_and_reap(proc: subprocess.Popen[bytes]) -> tuple[float, list[psutil.Process]]:
     """kill -9 the job; returns when it was killed and what it left alive after 10 s."""
     left = psutil.Process(proc.pid).children(recursive=True)
@@ -55,6 +62,9 @@ def kill_and_reap(proc: subprocess.Popen[bytes]) -> tuple[float, list[psutil.Pro
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     _, alive = psutil.wait_procs(left, timeout=10)
+    # A zombie has ended (it holds no memory, runs nothing): only its reaping is late, which
+    # is up to whichever process adopted it.
+    alive = [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
     for orphan in alive:  # a failing test leaves nothing running either
         with contextlib.suppress(psutil.NoSuchProcess):
             orphan.kill()
