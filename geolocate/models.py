@@ -14,7 +14,9 @@ from sqlalchemy import (
     BigInteger,
     Boolean,
     CheckConstraint,
+    Computed,
     ForeignKey,
+    ForeignKeyConstraint,
     Identity,
     Index,
     Integer,
@@ -25,6 +27,7 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
     func,
+    text,
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -50,6 +53,7 @@ class Collection(Base):
     """A region of interest: its images share one metric SRID for planar geometry."""
 
     __tablename__ = "collections"
+    __table_args__ = (UniqueConstraint("id", "srid"),)  # target of images' foreign key
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
     name: Mapped[str] = mapped_column(Text, unique=True)
@@ -62,21 +66,43 @@ class Collection(Base):
 
 
 class Image(Base):
-    """One geotagged photo. ``geom`` is filled from ``geom_wgs84`` by a trigger (db/)."""
+    """One geotagged photo. ``geom`` is generated from ``geom_wgs84`` in the collection's SRID.
+
+    ``srid`` repeats the collection's SRID (the composite foreign key keeps them equal, and
+    a trigger in db/ fills it when a writer leaves it out), so that PostgreSQL can generate
+    ``geom`` without a trigger.
+    """
 
     __tablename__ = "images"
     __table_args__ = (
-        UniqueConstraint("collection_id", "content_hash"),
+        ForeignKeyConstraint(
+            ["collection_id", "srid"],
+            ["collections.id", "collections.srid"],
+            name="fk_images_collection_id_collections",
+            ondelete="CASCADE",
+            onupdate="CASCADE",
+        ),
+        # Partial: rows registered by position only have no hash (NULLs never conflict).
+        Index(
+            "uq_images_collection_id_content_hash",
+            "collection_id",
+            "content_hash",
+            unique=True,
+            postgresql_where=text("content_hash IS NOT NULL"),
+        ),
         UniqueConstraint("collection_id", "source_path"),
         CheckConstraint(
             "status IN (" + ", ".join(f"'{s}'" for s in IMAGE_STATUSES) + ")", name="status"
         ),
         Index("ix_images_geom", "geom", postgresql_using="gist"),
+        Index("ix_images_shard_id", "shard_id", postgresql_where=text("shard_id IS NOT NULL")),
     )
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
-    collection_id: Mapped[int] = mapped_column(
-        ForeignKey("collections.id", ondelete="CASCADE"), index=True
+    # No index of its own: the (collection_id, source_path) btree leads with it.
+    collection_id: Mapped[int]
+    srid: Mapped[int] = mapped_column(
+        comment="the collection's SRID (kept equal by the foreign key); geom is in it"
     )
     source_path: Mapped[str] = mapped_column(Text)
     content_hash: Mapped[bytes | None] = mapped_column(
@@ -89,7 +115,7 @@ class Image(Base):
     status: Mapped[str] = mapped_column(String(16), server_default="registered")
     n_features: Mapped[int | None] = mapped_column(comment="SIFT features stored; NULL: none yet")
     shard_id: Mapped[int | None] = mapped_column(
-        ForeignKey("feature_shards.id", ondelete="RESTRICT"), index=True
+        ForeignKey("feature_shards.id", ondelete="RESTRICT")
     )
     shard_offset: Mapped[int | None] = mapped_column(
         BigInteger, comment="first row of this image's features in its shard"
@@ -99,7 +125,8 @@ class Image(Base):
     )
     geom: Mapped[WKBElement | None] = mapped_column(
         Geometry("POINT", srid=-1, spatial_index=False),
-        comment="position in the collection's SRID (set by trigger)",
+        Computed("ST_Transform(geom_wgs84, srid)", persisted=True),
+        comment="position in the collection's SRID: ST_Transform(geom_wgs84, srid), generated",
     )
     created_at: Mapped[datetime] = mapped_column(server_default=func.now())
 

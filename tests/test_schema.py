@@ -62,6 +62,60 @@ def test_projected_point_is_derived_in_the_collection_srid(engine: Engine) -> No
         assert 110 < moved < 112
 
 
+def _consistent(conn) -> bool:  # type: ignore[no-untyped-def]
+    """Every image's geom is its WGS84 point in its collection's SRID."""
+    return bool(
+        conn.execute(
+            text(
+                "SELECT bool_and(ST_SRID(i.geom) = c.srid "
+                "AND ST_OrderingEquals(i.geom, ST_Transform(i.geom_wgs84, c.srid))) "
+                "FROM images i JOIN collections c ON c.id = i.collection_id"
+            )
+        ).scalar_one()
+    )
+
+
+def test_geom_equals_the_projected_wgs84_point_whoever_writes(engine: Engine) -> None:
+    with engine.begin() as conn:
+        lund = add_collection(conn, "lund", 32633)
+        west = add_collection(conn, "west", 32632)
+        image = add_image(conn, lund, "01.jpg", *LUND)
+        # A bulk writer gives the SRID itself (no trigger runs): the same geom results.
+        conn.execute(
+            text(
+                "INSERT INTO images (collection_id, srid, source_path, geom_wgs84) VALUES "
+                "(:c, 32633, 'bulk.jpg', ST_SetSRID(ST_MakePoint(:x, :y), 4326))"
+            ),
+            {"c": lund, "x": LUND[0], "y": LUND[1]},
+        )
+        assert _consistent(conn)
+        # The collection moves to another zone: its images' geom follows.
+        conn.execute(text("UPDATE collections SET srid = 3006 WHERE id = :c"), {"c": lund})
+        assert _consistent(conn)
+        # An image moved to another collection takes its SRID.
+        conn.execute(
+            text("UPDATE images SET collection_id = :w WHERE id = :i"), {"w": west, "i": image}
+        )
+        assert (
+            conn.execute(
+                text("SELECT ST_SRID(geom) FROM images WHERE id = :i"), {"i": image}
+            ).scalar_one()
+            == 32632
+        )
+        assert _consistent(conn)
+    # Nobody can write geom, nor an SRID other than the collection's.
+    with engine.begin() as conn, pytest.raises(Exception, match="generated column"):
+        conn.execute(text("UPDATE images SET geom = ST_SetSRID(ST_MakePoint(0, 0), 32633)"))
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="fk_images_collection_id"):
+        conn.execute(
+            text(
+                "INSERT INTO images (collection_id, srid, source_path, geom_wgs84) VALUES "
+                "(:c, 32633, 'wrong.jpg', ST_SetSRID(ST_MakePoint(:x, :y), 4326))"
+            ),
+            {"c": west, "x": LUND[0], "y": LUND[1]},
+        )
+
+
 def test_utm_srid_picks_the_zone_and_hemisphere(engine: Engine) -> None:
     cases = {
         (13.19, 55.69): 32633,
@@ -157,7 +211,7 @@ def test_changed_sql_file_is_detected_and_reapplied(engine: Engine) -> None:
         conn.execute(
             text("UPDATE schema_sql_files SET sha256 = 'old' WHERE name = '110_images.sql'")
         )
-        conn.execute(text("DROP TRIGGER images_set_projected_point ON images"))
+        conn.execute(text("DROP TRIGGER images_set_srid ON images"))
     assert any("110_images.sql" in p for p in schema.check(engine))
     with pytest.raises(SchemaError, match="db upgrade"):
         schema.require_current(engine)
@@ -197,7 +251,8 @@ def test_downgrade_to_base_leaves_only_postgis(engine: Engine) -> None:
                 text(
                     "SELECT p.proname FROM pg_proc p JOIN pg_namespace n ON n.oid = p.pronamespace "
                     "WHERE n.nspname = 'public' AND p.proname IN "
-                    "('utm_srid', 'images_set_projected_point', 'collections_check_srid')"
+                    "('utm_srid', 'images_set_srid', 'images_set_projected_point', "
+                    "'collections_check_srid')"
                 )
             ).scalars()
         )

@@ -274,7 +274,13 @@ def _outcome(
     stored: Sequence[str],
 ) -> BatchOutcome:
     done = set(stored)
-    rest = [s for s, _, _ in items if s.path not in done]
+    rest = []
+    for s, _, _ in items:
+        if s.path in done:
+            done.discard(s.path)  # its first row was stored; a second one is present
+        else:
+            rest.append(s)
+    done = set(stored)
     by_hash: dict[bytes, str] = {}
     hashes = [s.sha256 for s in rest if s.sha256 is not None]
     if hashes:

@@ -28,8 +28,8 @@ from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
 from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
-from geolocate.ingest import catalogue
-from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, scan
+from geolocate.ingest import bulk, catalogue
+from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, check_sources, scan
 from geolocate.ingest.worker import (
     Extracted,
     ExtractOptions,
@@ -45,7 +45,7 @@ R = TypeVar("R")
 
 EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
 EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
-POSITIONS_CHUNK = 100_000  # manifest rows per staging COPY and transaction
+POSITIONS_CHUNK = 100_000  # rows per staging COPY and transaction (positions of folders)
 ADVISORY_LOCK_CLASS = 0x67656F  # 'geo': first key of pg_advisory_lock(class, collection)
 
 
@@ -99,9 +99,39 @@ class IngestSummary:
 def ingest(
     engine: Engine, data_dir: Path, sources: list[Path], options: IngestOptions
 ) -> IngestSummary:
-    """Ingest photos from folders and manifests into ``options.collection``."""
-    entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
-    return _run(engine, data_dir, entries, count_entries(sources), options)
+    """Ingest photos from folders and manifests into ``options.collection``.
+
+    Positions only, a manifest is registered in bulk (ingest.bulk); folders and photos go
+    through the per-photo pipeline.
+    """
+    if not options.positions_only:
+        entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
+        return _run(engine, data_dir, entries, count_entries(sources), options)
+    check_sources(sources)
+    manifests = [s for s in sources if s.is_file() and s.suffix.lower() == ".csv"]
+    others = [s for s in sources if s not in manifests]
+    summary = IngestSummary(options.collection)
+    if others:
+        entries = scan(others, allow_outside=options.allow_outside, role=options.role)
+        summary = _run(engine, data_dir, entries, count_entries(others), options)
+    with progress_bar(options.progress) as progress:
+        for manifest in manifests:
+            task = progress.add_task("registering", total=count_entries([manifest]))
+            got = bulk.register_manifest(
+                engine,
+                manifest,
+                options.collection,
+                srid=options.srid,
+                allow_outside=options.allow_outside,
+                role=options.role,
+                max_pixels=options.max_pixels,
+                advance=functools.partial(progress.advance, task),
+            )
+            summary.ingested += got.ingested
+            summary.present += got.present
+            summary.duplicates += got.duplicates
+            summary.failures += got.failures
+    return summary
 
 
 def extract_pending(engine: Engine, data_dir: Path, options: IngestOptions) -> IngestSummary:

@@ -9,7 +9,7 @@ arbitrary files.
 import csv
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +55,14 @@ def scan(
         elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
             yield Item(path=str(source.resolve()))
         else:
+            check_sources([source])
+
+
+def check_sources(sources: list[Path]) -> None:
+    """ConfigError naming the first source that is no folder, photo or manifest."""
+    for source in sources:
+        suffix = source.suffix.lower()
+        if not (source.is_dir() or (source.is_file() and suffix in {".csv", *IMAGE_SUFFIXES})):
             raise ConfigError(
                 f"{source}: not a folder, a photo or a manifest .csv — give folders of "
                 "geotagged photos or a CSV with columns path,lat,lon"
@@ -86,53 +94,86 @@ def manifest_number(row: dict[str, str], column: str, line: int, manifest: Path)
     return value
 
 
+@dataclass(frozen=True)
+class ManifestLayout:
+    """What a manifest's header says, and how its rows are checked."""
+
+    manifest: Path
+    header: list[str]
+    base: str  # the manifest's folder, resolved
+    allow_outside: bool
+    role: str | None
+
+    @property
+    def base_prefix(self) -> str:
+        return self.base.rstrip(os.sep) + os.sep
+
+
+def manifest_layout(
+    manifest: Path, header: Sequence[str] | None, allow_outside: bool, role: str | None
+) -> ManifestLayout:
+    """Check a manifest's header (its fields, stripped); ConfigError naming what is missing."""
+    header = [c.strip() for c in header or []]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise ConfigError(
+            f"{manifest}: header lacks column(s) {', '.join(missing)}: "
+            "expected path,lat,lon[,heading,alt_m]"
+        )
+    if role is not None and "role" not in header:
+        raise ConfigError(f"{manifest}: --role {role} given but the manifest has no role column")
+    return ManifestLayout(manifest, header, str(manifest.parent.resolve()), allow_outside, role)
+
+
+def manifest_row(layout: ManifestLayout, row: dict[str, str], line: int) -> Item | BadRow | None:
+    """One manifest row as an item, a bad row naming its line, or None (another role)."""
+    manifest = layout.manifest
+    if layout.role is not None and (row.get("role") or "").strip() != layout.role:
+        return None
+    name = (row.get("path") or "").strip()
+    try:
+        if any(row.get(c) is None for c in REQUIRED_COLUMNS) or not name:
+            raise RejectedItem(
+                "manifest", f"{manifest}:{line}: row has fewer columns than the header"
+            )
+        lat = manifest_number(row, "lat", line, manifest)
+        lon = manifest_number(row, "lon", line, manifest)
+        if lat is None or lon is None:
+            raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
+        check_position(lat, lon, f"{manifest}:{line}")
+        # Lexical check (no syscalls: manifests can hold millions of rows); links
+        # inside the manifest's folder are trusted like the folder itself.
+        joined = os.path.normpath(os.path.join(layout.base, name))
+        if not layout.allow_outside and not joined.startswith(layout.base_prefix):
+            raise RejectedItem(
+                "outside-manifest",
+                f"{manifest}:{line}: {name} leads outside the manifest's folder "
+                "(pass --allow-outside to accept such paths)",
+            )
+        return Item(
+            path=joined,
+            lat=lat,
+            lon=lon,
+            heading_deg=manifest_number(row, "heading", line, manifest),
+            alt_m=manifest_number(row, "alt_m", line, manifest),
+        )
+    except RejectedItem as exc:
+        return BadRow(path=name or f"{manifest}:{line}", error=exc)
+
+
+def manifest_rows(
+    layout: ManifestLayout, text: Iterable[str], first_line: int
+) -> Iterator[Item | BadRow]:
+    """The rows of manifest text that starts at line ``first_line`` (after the header)."""
+    reader = csv.DictReader(text, fieldnames=layout.header)
+    for row in reader:
+        found = manifest_row(layout, row, first_line - 1 + reader.line_num)
+        if found is not None:
+            yield found
+
+
 def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator[Item | BadRow]:
-    base = str(manifest.parent.resolve())
-    base_prefix = base.rstrip(os.sep) + os.sep
     with open(manifest, newline="", encoding="utf-8-sig") as handle:
         reader = csv.DictReader(handle)
-        header = [c.strip() for c in reader.fieldnames or []]
-        missing = [c for c in REQUIRED_COLUMNS if c not in header]
-        if missing:
-            raise ConfigError(
-                f"{manifest}: header lacks column(s) {', '.join(missing)}: "
-                "expected path,lat,lon[,heading,alt_m]"
-            )
-        if role is not None and "role" not in header:
-            raise ConfigError(
-                f"{manifest}: --role {role} given but the manifest has no role column"
-            )
-        reader.fieldnames = header
-        for row in reader:
-            line = reader.line_num
-            if role is not None and (row.get("role") or "").strip() != role:
-                continue
-            name = (row.get("path") or "").strip()
-            try:
-                if any(row.get(c) is None for c in REQUIRED_COLUMNS) or not name:
-                    raise RejectedItem(
-                        "manifest", f"{manifest}:{line}: row has fewer columns than the header"
-                    )
-                lat = manifest_number(row, "lat", line, manifest)
-                lon = manifest_number(row, "lon", line, manifest)
-                if lat is None or lon is None:
-                    raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
-                check_position(lat, lon, f"{manifest}:{line}")
-                # Lexical check (no syscalls: manifests can hold millions of rows); links
-                # inside the manifest's folder are trusted like the folder itself.
-                joined = os.path.normpath(os.path.join(base, name))
-                if not allow_outside and not joined.startswith(base_prefix):
-                    raise RejectedItem(
-                        "outside-manifest",
-                        f"{manifest}:{line}: {name} leads outside the manifest's folder "
-                        "(pass --allow-outside to accept such paths)",
-                    )
-                yield Item(
-                    path=joined,
-                    lat=lat,
-                    lon=lon,
-                    heading_deg=manifest_number(row, "heading", line, manifest),
-                    alt_m=manifest_number(row, "alt_m", line, manifest),
-                )
-            except RejectedItem as exc:
-                yield BadRow(path=name or f"{manifest}:{line}", error=exc)
+        layout = manifest_layout(manifest, reader.fieldnames, allow_outside, role)
+        yield from manifest_rows(layout, handle, reader.line_num + 1)

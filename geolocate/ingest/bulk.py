@@ -1,0 +1,443 @@
+"""Registering a manifest's positions in bulk: `geolocate ingest big.csv --positions-only`.
+
+One transaction per manifest, so a load killed at any moment leaves nothing of itself and
+a re-run gives exactly the uninterrupted result:
+
+1. the file streams into a temporary staging table through COPY, in chunks cut at line
+   ends; a chunk PostgreSQL's CSV parser cannot take exactly as Python's ``csv`` reads it
+   (quotes, blank lines, a short row, a number only one of them parses) is read in Python;
+2. set-based checks keep the rows that can be stored as they are (bulk_sql.accepted); the
+   others are read again from the file by line number and checked in Python, so a bad row
+   is reported with its line and the same message as ever, and a row whose photo exists
+   on disk is hashed and measured like any positions-only photo;
+3. rows already registered are dropped, the rest go into ``images`` in one
+   ``INSERT … SELECT`` that derives the projected point (a generated column). A load that
+   is large beside the table drops images' secondary indexes and foreign keys first and
+   rebuilds them after (sorted builds beat per-row inserts); readers of images wait for it;
+4. ANALYZE.
+"""
+
+import bisect
+import csv
+import io
+import os
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import psycopg
+from psycopg import errors, sql
+from sqlalchemy import Connection, Engine
+
+from geolocate.errors import ConfigError, RejectedItem
+from geolocate.ingest import bulk_sql, catalogue
+from geolocate.ingest.sources import (
+    BadRow,
+    Item,
+    ManifestLayout,
+    manifest_layout,
+    manifest_row,
+    manifest_rows,
+)
+from geolocate.ingest.worker import Failed, Scanned, scan_item
+
+CHUNK_BYTES = 16 << 20  # per COPY: a chunk PostgreSQL refuses is re-read in Python alone
+PYTHON_BATCH = 50_000  # rows checked in Python, registered per statement
+BULK_MIN_ROWS = 100_000  # smaller loads always insert into the live indexes
+BULK_SHARE = 0.5  # rebuild the indexes when the new rows are >= this share of the table
+LOCK_TIMEOUT = "10s"  # waiting longer for readers to leave images: insert row by row
+SRID_SAMPLE_ROWS = 100_000  # a new collection's SRID: the UTM zone of its first rows' median
+SESSION = {"work_mem": "256MB", "maintenance_work_mem": "512MB"}
+
+Cur = psycopg.Cursor[tuple[Any, ...]]
+
+
+@dataclass
+class Outcome:
+    ingested: int = 0
+    present: int = 0
+    duplicates: list[tuple[str, str]] = field(default_factory=list)
+    failures: list[tuple[str, RejectedItem]] = field(default_factory=list)
+    rebuilt_indexes: bool = False
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    offset: int
+    data: bytes
+    first_line: int
+
+
+@dataclass(frozen=True)
+class _Span:
+    """Where a staged chunk lies in the file (its lines are read again from there)."""
+
+    offset: int
+    size: int
+    first_line: int
+
+
+def register_manifest(
+    engine: Engine,
+    manifest: Path,
+    collection: str,
+    *,
+    srid: int | None = None,
+    allow_outside: bool = False,
+    role: str | None = None,
+    max_pixels: int,
+    advance: Callable[[int], object] = lambda n: None,
+) -> Outcome:
+    """Register the positions of every row of ``manifest`` in ``collection``."""
+    outcome = Outcome()
+    with open(manifest, "rb") as handle:
+        layout, body_offset = _header(handle, manifest, allow_outside, role)
+        with engine.begin() as conn:
+            load = _Load(conn, layout, collection, srid, max_pixels, outcome)
+            load.stage(handle, body_offset, advance)
+            load.finish()
+    return outcome
+
+
+def _header(
+    handle: BinaryIO, manifest: Path, allow_outside: bool, role: str | None
+) -> tuple[ManifestLayout, int]:
+    first = handle.readline()
+    try:
+        text = first.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{manifest}: the header is not UTF-8 text") from None
+    fields = next(csv.reader([text]), [])
+    return manifest_layout(manifest, fields, allow_outside, role), len(first)
+
+
+def _chunks(handle: BinaryIO, offset: int, first_line: int) -> Iterator[_Chunk]:
+    """The file from ``offset`` in pieces of about CHUNK_BYTES that end at a line end."""
+    handle.seek(offset)
+    carry = b""
+    while True:
+        block = handle.read(CHUNK_BYTES)
+        data = carry + block
+        if not block:  # the end: what is left, even without a final newline
+            if data:
+                yield _Chunk(offset, data, first_line)
+            return
+        cut = data.rfind(b"\n") + 1
+        if cut == 0:  # one line longer than a chunk: read on
+            carry = data
+            continue
+        yield _Chunk(offset, data[:cut], first_line)
+        offset += cut
+        first_line += data.count(b"\n", 0, cut)
+        carry = data[cut:]
+
+
+def _copyable(data: bytes) -> bool:
+    """Whether PostgreSQL's CSV parser reads these lines as Python's csv does, line by line.
+
+    Quotes are left out by the caller; "\\." ends COPY data; a hex number is accepted by
+    PostgreSQL only; a lone CR ends a line for Python only.
+    """
+    if b"\x00" in data or b"\\." in data or b"0x" in data or b"0X" in data:
+        return False
+    cr = data.count(b"\r")
+    return cr == 0 or cr == data.count(b"\r\n")
+
+
+@contextmanager
+def _savepoint(cur: Cur, name: str) -> Iterator[None]:
+    cur.execute(f"SAVEPOINT {name}")
+    try:
+        yield
+    except BaseException:
+        cur.execute(f"ROLLBACK TO SAVEPOINT {name}")
+        raise
+    cur.execute(f"RELEASE SAVEPOINT {name}")
+
+
+class _Load:
+    """One manifest's load, inside the caller's transaction."""
+
+    def __init__(
+        self,
+        conn: Connection,
+        layout: ManifestLayout,
+        collection: str,
+        srid: int | None,
+        max_pixels: int,
+        outcome: Outcome,
+    ) -> None:
+        self.conn = conn
+        raw = conn.connection.driver_connection
+        assert isinstance(raw, psycopg.Connection)
+        self.cur: Cur = raw.cursor()
+        self.layout = layout
+        self.name = collection
+        self.srid = srid
+        self.max_pixels = max_pixels
+        self.outcome = outcome
+        self.col: catalogue.Collection | None = None
+        self.copied: list[_Span] = []  # chunks in the staging table, for re-reading lines
+        for key, value in SESSION.items():
+            self.cur.execute("SELECT set_config(%s, %s, true)", (key, value))
+        # A killed client must not leave its backend working (and holding locks) to the end.
+        with suppress(errors.UndefinedObject), _savepoint(self.cur, "session_check"):
+            self.cur.execute("SET LOCAL client_connection_check_interval = 1000")
+        self.staging = bulk_sql.create_staging(self.cur, layout)
+
+    def stage(self, handle: BinaryIO, offset: int, advance: Callable[[int], object]) -> None:
+        copy = bulk_sql.copy_statement(self.staging)
+        for chunk in _chunks(handle, offset, 2):
+            n_lines = chunk.data.count(b"\n") + (not chunk.data.endswith(b"\n"))
+            if b'"' in chunk.data:  # a quoted field may run past any cut: csv reads the rest
+                handle.seek(chunk.offset)
+                text = io.TextIOWrapper(handle, encoding="utf-8", newline="")
+                self._python(manifest_rows(self.layout, text, chunk.first_line))
+                text.detach()
+                advance(n_lines)
+                return
+            if _copyable(chunk.data) and self._copy(copy, chunk):
+                self.copied.append(_Span(chunk.offset, len(chunk.data), chunk.first_line))
+            else:
+                self._python(self._chunk_rows(chunk))
+            advance(n_lines)
+
+    def _copy(self, statement: Any, chunk: _Chunk) -> bool:
+        try:
+            with _savepoint(self.cur, "chunk"):
+                self.cur.execute("SELECT setval('manifest_line', %s, false)", (chunk.first_line,))
+                with self.cur.copy(statement) as copy:
+                    copy.write(chunk.data)
+            return True
+        except psycopg.DataError:  # a short row, a word for a number, not UTF-8...
+            return False
+
+    def _chunk_rows(self, chunk: _Chunk) -> Iterator[Item | BadRow]:
+        try:
+            text = chunk.data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = chunk.first_line + chunk.data.count(b"\n", 0, exc.start)
+            raise ConfigError(
+                f"{self.layout.manifest}:{line}: not UTF-8 text (save the manifest as UTF-8)"
+            ) from None
+        return manifest_rows(self.layout, io.StringIO(text, newline=""), chunk.first_line)
+
+    def finish(self) -> None:
+        cur, staging = self.cur, self.staging
+        if self.layout.role is not None and "role" in staging.field:
+            statement, params = bulk_sql.role_skip(staging, self.layout.role)
+            cur.execute(statement, params)
+        cond, params = bulk_sql.accepted(staging, self.layout.role)
+        cur.execute(
+            sql.SQL(
+                "DELETE FROM manifest_rows WHERE NOT coalesce({}, false) RETURNING line"
+            ).format(cond),
+            params,
+        )
+        self._python(self._reread(sorted(int(r[0]) for r in cur.fetchall())))
+        cur.execute("ANALYZE manifest_rows")  # so that the joins below get hash plans
+        self._python(self._on_disk())
+        cur.execute("SELECT count(*) FROM manifest_rows")
+        staged = int(cur.fetchone()[0])  # type: ignore[index]
+        if staged:
+            col = self._collection_from_staging()
+            inserted = self._insert(col, staged)
+            self.outcome.ingested += inserted
+            self.outcome.present += staged - inserted
+            self._clear_failures(col)
+        self._store_failures()
+
+    # -- rows that Python checks ------------------------------------------------------
+
+    def _python(self, rows: Iterable[Item | BadRow]) -> None:
+        """Check rows in Python and register the good ones as ingest has always done."""
+        batch: list[Item] = []
+        for row in rows:
+            if isinstance(row, BadRow):
+                self.outcome.failures.append((row.path, row.error))
+                continue
+            batch.append(row)
+            if len(batch) >= PYTHON_BATCH:
+                self._register(batch)
+                batch = []
+        if batch:
+            self._register(batch)
+
+    def _register(self, items: Sequence[Item]) -> None:
+        scanned: list[Scanned] = []
+        for item in items:
+            result = scan_item(item, self.max_pixels, False)
+            if isinstance(result, Failed):
+                self.outcome.failures.append((result.path, result.error))
+            else:
+                scanned.append(result)
+        if not scanned:
+            return
+        col = self._collection([(s.position.lon, s.position.lat) for s in scanned])
+        got = catalogue.register_positions(self.conn, col.id, scanned)
+        self.outcome.ingested += len(got.stored)
+        self.outcome.present += len(got.present)
+        self.outcome.duplicates += got.duplicates
+
+    def _reread(self, lines: list[int]) -> Iterator[Item | BadRow]:
+        """Rows of staged lines read again from the file (exact text, for exact messages)."""
+        starts = [c.first_line for c in self.copied]
+        by_chunk: dict[int, list[int]] = {}
+        for line in lines:
+            by_chunk.setdefault(bisect.bisect_right(starts, line) - 1, []).append(line)
+        header = self.layout.header
+        with open(self.layout.manifest, "rb") as handle:
+            for k, wanted in by_chunk.items():
+                span = self.copied[k]
+                handle.seek(span.offset)
+                text = handle.read(span.size).decode("utf-8").split("\n")
+                for line in wanted:
+                    fields = next(csv.reader([text[line - span.first_line].rstrip("\r")]))
+                    found = manifest_row(self.layout, dict(zip(header, fields, strict=True)), line)
+                    if found is not None:
+                        yield found
+
+    def _on_disk(self) -> Iterator[Item]:
+        """Staged rows whose photo exists: taken out, to be hashed like any other."""
+        p = self.staging.col("path")
+        self.cur.execute(
+            sql.SQL(
+                "SELECT DISTINCT CASE WHEN strpos({p}, '/') = 0 THEN '' "
+                "ELSE left({p}, length({p}) - strpos(reverse({p}), '/')) END FROM manifest_rows"
+            ).format(p=p)
+        )
+        present: list[str] = []
+        for (folder,) in self.cur.fetchall():
+            where = os.path.join(self.layout.base, folder)
+            if os.path.isdir(where):
+                present += [f"{folder}/{n}" if folder else n for n in os.listdir(where)]
+        if not present:
+            return
+        self.cur.execute("CREATE TEMP TABLE present_files (path text) ON COMMIT DROP")
+        with self.cur.copy("COPY present_files (path) FROM STDIN") as copy:
+            for name in present:
+                copy.write_row((name,))
+        cols = [self.staging.col(c) for c in ("path", "lat", "lon", "heading", "alt_m")]
+        self.cur.execute(
+            sql.SQL(
+                "DELETE FROM manifest_rows r USING present_files f WHERE r.{} = f.path RETURNING {}"
+            ).format(cols[0], sql.SQL(", ").join(cols))
+        )
+        for path, lat, lon, heading, alt in self.cur.fetchall():
+            yield Item(self.layout.base_prefix + path, lat, lon, heading, alt)
+
+    # -- the staged rows --------------------------------------------------------------
+
+    def _collection(self, lonlats: Sequence[tuple[float, float]]) -> catalogue.Collection:
+        if self.col is None:
+            self.col = catalogue.get_or_create_collection(self.conn, self.name, self.srid, lonlats)
+        return self.col
+
+    def _collection_from_staging(self) -> catalogue.Collection:
+        if self.col is not None:
+            return self.col
+        # The SRID of a new collection comes from the median of its first rows, as ever.
+        lat, lon = self.staging.col("lat"), self.staging.col("lon")
+        self.cur.execute(
+            sql.SQL(
+                "SELECT percentile_cont(0.5) WITHIN GROUP (ORDER BY {lon}), "
+                "percentile_cont(0.5) WITHIN GROUP (ORDER BY {lat}) FROM manifest_rows "
+                "WHERE line < (SELECT min(line) FROM manifest_rows) + %s"
+            ).format(lat=lat, lon=lon),
+            (SRID_SAMPLE_ROWS,),
+        )
+        lon_median, lat_median = self.cur.fetchone()  # type: ignore[misc]
+        return self._collection([(float(lon_median), float(lat_median))])
+
+    def _insert(self, col: catalogue.Collection, staged: int) -> int:
+        cur = self.cur
+        params = {"c": col.id, "srid": col.srid, "prefix": self.layout.base_prefix}
+        new = staged - self._drop_registered(params)
+        if new == 0:
+            return 0
+        cur.execute(
+            "SELECT greatest(reltuples, 0)::bigint FROM pg_class WHERE oid = 'images'::regclass"
+        )
+        table_rows = int(cur.fetchone()[0])  # type: ignore[index]
+        if new >= BULK_MIN_ROWS and new >= BULK_SHARE * table_rows:
+            inserted = self._rebuilding_insert(params)
+            if inserted is not None:
+                self.outcome.rebuilt_indexes = True
+                return inserted
+        try:
+            with _savepoint(cur, "plain"):
+                cur.execute(bulk_sql.insert_statement(self.staging, careful=False), params)
+                inserted = cur.rowcount
+        except errors.UniqueViolation:  # a path listed twice, or a concurrent writer
+            cur.execute(bulk_sql.insert_statement(self.staging, careful=True), params)
+            inserted = cur.rowcount
+        if inserted >= BULK_MIN_ROWS:
+            cur.execute("ANALYZE images")
+        return inserted
+
+    def _drop_registered(self, params: dict[str, object]) -> int:
+        """Take the rows already in the collection out of the staging table; how many."""
+        self.cur.execute(
+            sql.SQL(
+                "DELETE FROM manifest_rows r USING images i "
+                "WHERE i.collection_id = %(c)s AND i.source_path = %(prefix)s || r.{}"
+            ).format(self.staging.col("path")),
+            params,
+        )
+        return self.cur.rowcount
+
+    def _rebuilding_insert(self, params: dict[str, object]) -> int | None:
+        """Insert with images' indexes dropped and rebuilt; None when readers hold it."""
+        cur = self.cur
+        for attempt in (1, 2):
+            try:
+                with _savepoint(cur, "rebuild"):
+                    cur.execute(f"SET LOCAL lock_timeout = '{LOCK_TIMEOUT}'")
+                    cur.execute("LOCK TABLE images IN ACCESS EXCLUSIVE MODE")
+                    cur.execute("SET LOCAL lock_timeout = 0")
+                    self._drop_registered(params)  # what a concurrent writer added meanwhile
+                    if attempt == 2:  # a path listed twice: keep its first line
+                        p = self.staging.col("path")
+                        cur.execute(
+                            sql.SQL(
+                                "DELETE FROM manifest_rows a USING manifest_rows b "
+                                "WHERE a.{p} = b.{p} AND a.line > b.line"
+                            ).format(p=p)
+                        )
+                    rebuild = bulk_sql.images_rebuild(cur)
+                    for statement in rebuild.drops:
+                        cur.execute(statement)
+                    cur.execute(bulk_sql.insert_statement(self.staging, careful=False), params)
+                    inserted = cur.rowcount
+                    for statement in rebuild.creates:
+                        cur.execute(statement)
+                    cur.execute("ANALYZE images")
+                    return inserted
+            except errors.UniqueViolation:
+                continue
+            except (errors.LockNotAvailable, errors.DeadlockDetected):
+                return None
+        return None
+
+    def _clear_failures(self, col: catalogue.Collection) -> None:
+        self.cur.execute(
+            "SELECT 1 FROM ingest_failures WHERE collection_id = %s LIMIT 1", (col.id,)
+        )
+        if self.cur.fetchone() is None:
+            return
+        self.cur.execute(
+            sql.SQL(
+                "DELETE FROM ingest_failures f USING manifest_rows r "
+                "WHERE f.collection_id = %s AND f.path = %s || r.{}"
+            ).format(self.staging.col("path")),
+            (col.id, self.layout.base_prefix),
+        )
+
+    def _store_failures(self) -> None:
+        if not self.outcome.failures:
+            return
+        col = self.col or catalogue.find_collection(self.conn, self.name)
+        if col is not None:  # a collection whose every row failed is never created
+            catalogue.record_failures(self.conn, col.id, self.outcome.failures)

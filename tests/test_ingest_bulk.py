@@ -1,0 +1,252 @@
+"""Positions-only manifests registered in bulk: the same rows and messages as the per-row
+reader, idempotent re-runs, index rebuilds that leave the schema as it was, kill -9."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from sqlalchemy import Engine, text
+from sqlalchemy.engine import URL
+
+from geolocate.ingest import bulk
+from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.ingest.sources import BadRow, Item, scan
+from geolocate.synth.positions import write_positions
+
+
+def options(**kw: object) -> IngestOptions:
+    return IngestOptions(**{"collection": "c", "positions_only": True, "progress": False, **kw})  # type: ignore[arg-type]
+
+
+def stored(engine: Engine, collection: str = "c") -> dict[str, tuple[float, float, float | None]]:
+    with engine.connect() as conn:
+        rows = conn.execute(
+            text(
+                "SELECT i.source_path, ST_Y(i.geom_wgs84), ST_X(i.geom_wgs84), i.heading_deg "
+                "FROM images i JOIN collections c ON c.id = i.collection_id WHERE c.name = :n"
+            ),
+            {"n": collection},
+        )
+        return {r[0]: (r[1], r[2], r[3]) for r in rows}
+
+
+def reference(manifest: Path, **kw: object) -> tuple[dict[str, Item], set[str]]:
+    """What the per-row reader makes of a manifest: the first item of each path, messages."""
+    items: dict[str, Item] = {}
+    messages = set()
+    for entry in scan([manifest], **kw):  # type: ignore[arg-type]
+        if isinstance(entry, BadRow):
+            messages.add(str(entry.error))
+        else:
+            items.setdefault(entry.path, entry)
+    return items, messages
+
+
+def schema_of_images(engine: Engine) -> set[str]:
+    with engine.connect() as conn:
+        return set(
+            conn.execute(
+                text(
+                    "SELECT pg_get_indexdef(indexrelid) FROM pg_index "
+                    "WHERE indrelid = 'images'::regclass UNION ALL "
+                    "SELECT conname || ' ' || pg_get_constraintdef(oid) FROM pg_constraint "
+                    "WHERE conrelid = 'images'::regclass"
+                )
+            ).scalars()
+        )
+
+
+def consistent_geom(engine: Engine) -> bool:
+    with engine.connect() as conn:
+        return bool(
+            conn.execute(
+                text(
+                    "SELECT bool_and(ST_OrderingEquals(i.geom, ST_Transform(i.geom_wgs84, c.srid)))"
+                    " FROM images i JOIN collections c ON c.id = i.collection_id"
+                )
+            ).scalar_one()
+        )
+
+
+MESSY = [
+    "db/a.jpg,55.70,13.20,90",
+    "db/b.jpg,north,13.2,0",  # not a number
+    "db/c.jpg,55.7",  # fewer columns
+    "../outside.jpg,55.7,13.2,",  # outside the folder
+    "db/./d.jpg,55.71,13.21,",  # normalised by Python, stored
+    "db/e.jpg,nan,13.2,",  # not finite
+    "db/f.jpg,0,0,",  # null island
+    "db/g.jpg,95,13.2,",  # out of range
+    "db/h.jpg,55.72,13.22,1_0",  # Python reads 1_0 as 10
+    "db/i.jpg,55.73,0x10,",  # PostgreSQL alone reads hex
+    " db/j.jpg ,55.74,13.24,",  # Python strips the path
+    "db/a.jpg,55.75,13.25,",  # listed again: the first line wins
+    "",  # a blank line
+    "db/k.jpg,55.76,13.26,inf",  # heading not finite
+]
+
+
+@pytest.mark.parametrize("clean_rows", [0, 3000])
+def test_bulk_load_stores_and_reports_what_the_row_reader_would(
+    engine: Engine, tmp_path: Path, clean_rows: int
+) -> None:
+    manifest = tmp_path / "set" / "m.csv"
+    manifest.parent.mkdir()
+    clean = [
+        f"db/p{i:05d}.jpg,{55 + i * 1e-5:.7f},{13 + i * 2e-5:.7f},{i % 360}"
+        for i in range(clean_rows)
+    ]
+    # The messy rows land in the middle of a chunk of clean rows, and in a CRLF file.
+    lines = clean[: clean_rows // 2] + MESSY + clean[clean_rows // 2 :]
+    manifest.write_bytes(("path,lat,lon,heading\r\n" + "\r\n".join(lines) + "\r\n").encode())
+    items, messages = reference(manifest)
+    summary = ingest(engine, tmp_path, [manifest], options())
+    got = stored(engine)
+    assert set(got) == set(items)
+    for path, item in items.items():
+        assert got[path] == (item.lat, item.lon, item.heading_deg)
+    assert {str(e) for _, e in summary.failures} == messages
+    assert any(f"m.csv:{clean_rows // 2 + 3}: lat 'north' is not a number" in m for m in messages)
+    assert summary.ingested == len(items) and summary.present == 1  # db/a.jpg again
+    assert consistent_geom(engine)
+    with engine.connect() as conn:
+        recorded = set(conn.execute(text("SELECT detail FROM ingest_failures")).scalars())
+    assert recorded == messages
+
+    again = ingest(engine, tmp_path, [manifest], options())
+    assert (again.ingested, again.present) == (0, len(items) + 1)
+    assert stored(engine) == got
+
+
+def test_quoted_manifest_is_read_by_python_with_the_same_result(
+    engine: Engine, tmp_path: Path
+) -> None:
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(
+        'path,lat,lon,role\n"a, b.jpg",55.7,13.2,db\nq.jpg,55.8,13.3,query\n"c.jpg",55.9,x,db\n'
+    )
+    items, messages = reference(manifest, role="db")
+    summary = ingest(engine, tmp_path, [manifest], options(role="db"))
+    assert set(stored(engine)) == set(items) == {str(tmp_path / "a, b.jpg")}
+    assert {str(e) for _, e in summary.failures} == messages
+    assert any("m.csv:4: lon 'x' is not a number" in m for m in messages)
+
+
+def test_a_large_load_rebuilds_the_indexes_and_leaves_the_schema_as_it_was(
+    engine: Engine, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    manifest = tmp_path / "positions.csv"
+    write_positions(manifest, 6000, seed=3)
+    before = schema_of_images(engine)
+    monkeypatch.setattr(bulk, "BULK_MIN_ROWS", 1000)
+    first = bulk.register_manifest(engine, manifest, "c", max_pixels=1 << 27)
+    assert first.rebuilt_indexes and first.ingested == 6000 and first.failures == []
+    assert schema_of_images(engine) == before
+    # A second collection, smaller than the table: inserted into the live indexes.
+    small = tmp_path / "small.csv"
+    write_positions(small, 1500, seed=4)
+    second = bulk.register_manifest(engine, small, "d", max_pixels=1 << 27)
+    assert not second.rebuilt_indexes and second.ingested == 1500
+    items, _ = reference(manifest)
+    assert set(stored(engine, "c")) == set(items) and len(stored(engine, "d")) == 1500
+    assert consistent_geom(engine)
+    with engine.connect() as conn:
+        analysed = conn.execute(
+            text("SELECT reltuples FROM pg_class WHERE oid = 'images'::regclass")
+        ).scalar_one()
+    assert analysed >= 6000
+
+
+def _cli(url: URL, data: Path, *args: str) -> list[str]:
+    script = Path(sys.executable).with_name("geolocate")
+    return [
+        str(script),
+        "--database-url",
+        url.render_as_string(hide_password=False),
+        "--data-dir",
+        str(data),
+        "ingest",
+        "-q",
+        "--positions-only",
+        *args,
+    ]
+
+
+def _backend_running(engine: Engine, pattern: str) -> int | None:
+    with engine.connect() as conn:
+        return conn.execute(
+            text(
+                "SELECT pid FROM pg_stat_activity WHERE state = 'active' AND query ILIKE :p "
+                "AND pid <> pg_backend_pid() LIMIT 1"
+            ),
+            {"p": pattern},
+        ).scalar_one_or_none()
+
+
+def _gone(engine: Engine, pid: int, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with engine.connect() as conn:
+            alive = conn.execute(
+                text("SELECT count(*) FROM pg_stat_activity WHERE pid = :p"), {"p": pid}
+            ).scalar_one()
+        if not alive:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"backend {pid} still runs after its client was killed")
+
+
+@pytest.mark.parametrize(
+    "stage", ["COPY manifest_rows%", "INSERT INTO images%", "%ADD CONSTRAINT%"]
+)
+def test_kill_9_mid_load_leaves_nothing_and_a_rerun_is_exact(
+    engine: Engine, db_url: URL, tmp_path: Path, stage: str
+) -> None:
+    manifest = tmp_path / "positions.csv"
+    write_positions(manifest, 400_000, seed=5)
+    data = tmp_path / "data"
+    before = schema_of_images(engine)
+    proc = subprocess.Popen(_cli(db_url, data, str(manifest), "-c", "killed"))
+    deadline = time.monotonic() + 240
+    pid = None
+    while pid is None and time.monotonic() < deadline and proc.poll() is None:
+        pid = _backend_running(engine, stage)
+        time.sleep(0.01)
+    assert pid is not None, f"the load never reached {stage!r}"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    _gone(engine, pid)  # the server notices the dead client and rolls back
+    assert stored(engine, "killed") == {}
+    assert schema_of_images(engine) == before
+
+    rerun = subprocess.run(
+        _cli(db_url, data, str(manifest), "-c", "killed", "--json"), capture_output=True, text=True
+    )
+    assert rerun.returncode == 0, rerun.stderr
+    ref = subprocess.run(
+        _cli(db_url, data, str(manifest), "-c", "reference"), capture_output=True, text=True
+    )
+    assert ref.returncode == 0, ref.stderr
+    killed, expected = stored(engine, "killed"), stored(engine, "reference")
+    assert len(killed) == 400_000 and killed == expected
+    assert schema_of_images(engine) == before
+
+
+def test_two_loads_of_one_manifest_at_once_store_each_row_once(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    manifest = tmp_path / "positions.csv"
+    write_positions(manifest, 150_000, seed=6)
+    data = tmp_path / "data"
+    procs = [
+        subprocess.Popen(_cli(db_url, data, str(manifest), "-c", "shared"), stderr=subprocess.PIPE)
+        for _ in range(2)
+    ]
+    for proc in procs:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err.decode()
+    assert len(stored(engine, "shared")) == 150_000
