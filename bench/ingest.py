@@ -2,10 +2,13 @@
 
 1. Photos: `ingest` throughput (images/s) against raw OpenCV (imread + resize + SIFT) on the
    same files with the same number of processes. Target ratio >= 0.9.
-2. Positions only: manifest rows/s into the catalogue. Target >= 100k/s.
-3. Bytes on disk per stored feature, keypoints included. Target <= 150.
+2. Bytes on disk per stored feature, keypoints included. Target <= 150.
+3. Positions only: a `geolocate synth positions` manifest registered in a fresh catalogue
+   (rows/s, per step), beside a plain COPY of the same file into an index-free table, and
+   the re-run (every row present). Targets: >= 100k rows/s, ratio to COPY >= 0.5.
 
     .venv/bin/python bench/ingest.py [--photos 96] [--positions 1000000] [--workers 2]
+    .venv/bin/python bench/ingest.py --photos 0 --positions 10000000   # positions only
 
 Photos come from ../shared/data (copied with a distinct trailer so each is new content).
 """
@@ -20,13 +23,15 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
-import numpy as np
-from sqlalchemy import text
+import psycopg
+from sqlalchemy import Engine, text
 
 from geolocate.config import Settings
 from geolocate.database import open_catalogue
 from geolocate.embedded import EmbeddedCluster
+from geolocate.ingest import bulk
 from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.synth.positions import write_positions
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -55,27 +60,96 @@ def make_photos(folder: Path, count: int) -> list[Path]:
     return out
 
 
-def make_manifest(path: Path, count: int, seed: int = 1) -> None:
-    """Urban/rural mixture around Lund: 70% in three dense cores, 30% spread wide."""
-    rng = np.random.default_rng(seed)
-    urban = int(count * 0.7)
-    cores = rng.choice(3, urban)
-    centres = np.array([[55.70, 13.19], [55.60, 13.00], [55.88, 12.70]])
-    lat = np.concatenate(
-        [centres[cores, 0] + rng.normal(0, 0.01, urban), rng.uniform(55.4, 56.1, count - urban)]
+def photos_bench(engine: Engine, root: Path, args: argparse.Namespace) -> None:
+    photos = make_photos(root / "photos", args.photos)
+    ours, raw = [], []
+    for run in range(args.repeat):
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(args.workers) as pool:
+            list(pool.map(raw_sift, [str(p) for p in photos], chunksize=4))
+        raw.append(args.photos / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        summary = ingest(
+            engine,
+            root,
+            [root / "photos"],
+            IngestOptions(collection=f"photos{run}", workers=args.workers, progress=False),
+        )
+        ours.append(args.photos / (time.perf_counter() - t0))
+        assert summary.ingested == args.photos, summary.as_dict()
+    ratios = [a / b for a, b in zip(ours, raw, strict=True)]
+    print(f"photos: {args.photos} x {args.repeat} runs, {args.workers} processes")
+    print(f"  raw OpenCV imread+resize+SIFT  median {statistics.median(raw):6.2f} images/s")
+    print(f"  geolocate ingest               median {statistics.median(ours):6.2f} images/s")
+    print(
+        f"  ratio ingest/raw               median {statistics.median(ratios):6.3f} "
+        f"(min {min(ratios):.3f}, max {max(ratios):.3f}; target >= 0.9)"
     )
-    lon = np.concatenate(
-        [centres[cores, 1] + rng.normal(0, 0.02, urban), rng.uniform(12.5, 14.2, count - urban)]
+
+    with engine.connect() as conn:
+        n_bytes, n_features = conn.execute(
+            text("SELECT sum(n_bytes), sum(n_features) FROM feature_shards")
+        ).one()
+    print(
+        f"  bytes on disk per feature      {n_bytes / n_features:6.1f} "
+        f"({n_features} features; target <= 150)"
     )
-    with open(path, "w") as handle:
-        handle.write("path,lat,lon,heading\n")
-        for start in range(0, count, 200_000):
-            stop = min(count, start + 200_000)
-            rows = [
-                f"img/{i:08d}.jpg,{lat[i]:.7f},{lon[i]:.7f},{(i % 12) * 30}\n"
-                for i in range(start, stop)
-            ]
-            handle.writelines(rows)
+
+
+def load_average() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def plain_copy(engine: Engine, manifest: Path) -> float:
+    """Seconds to COPY the file into a table without indexes: the floor of any load."""
+    url = engine.url.set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(url) as conn:
+        conn.execute("CREATE TABLE plain_copy (path text, lat float8, lon float8, heading float8)")
+        t0 = time.perf_counter()
+        with (
+            open(manifest, "rb") as handle,
+            conn.cursor() as cur,
+            cur.copy("COPY plain_copy FROM STDIN (FORMAT csv, HEADER)") as copy,
+        ):
+            while block := handle.read(bulk.CHUNK_BYTES):
+                copy.write(block)
+        conn.commit()
+        seconds = time.perf_counter() - t0
+        conn.execute("DROP TABLE plain_copy")
+        conn.commit()
+    return seconds
+
+
+def positions_bench(engine: Engine, root: Path, count: int) -> None:
+    manifest = root / "positions.csv"
+    t0 = time.perf_counter()
+    write_positions(manifest, count, seed=1)
+    written = time.perf_counter() - t0
+    print(f"positions only: {count} rows of `synth positions` ({written:.0f} s to write)")
+    copy_s = plain_copy(engine, manifest)
+    t0 = time.perf_counter()
+    first = bulk.register_manifest(engine, manifest, "positions", max_pixels=1 << 27)
+    load_s = time.perf_counter() - t0
+    assert first.ingested == count and not first.failures, first
+    t0 = time.perf_counter()
+    again = bulk.register_manifest(engine, manifest, "positions", max_pixels=1 << 27)
+    rerun_s = time.perf_counter() - t0
+    assert again.present == count and again.ingested == 0
+    steps = ", ".join(f"{k} {v:.1f} s" for k, v in first.seconds.items())
+    rows = [
+        ("plain COPY into an index-free table", copy_s),
+        ("geolocate ingest --positions-only", load_s),
+        ("  re-run (every row present)", rerun_s),
+    ]
+    print(f"  {'':40} {'seconds':>8} {'rows/s':>10}")
+    for label, seconds in rows:
+        print(f"  {label:40} {seconds:8.1f} {count / seconds:10.0f}")
+    print(
+        f"  ratio ingest/COPY rows/s                 {copy_s / load_s:8.3f}  (target >= 0.5; "
+        f">= 100000 rows/s)"
+    )
+    print(f"  steps: {steps}; indexes rebuilt: {first.rebuilt_indexes}")
+    print(f"  load average after: {load_average()}")
 
 
 def main() -> None:
@@ -91,67 +165,12 @@ def main() -> None:
     cluster = EmbeddedCluster(root)
     try:
         engine = open_catalogue(Settings(data_dir=root))
-        photos = make_photos(root / "photos", args.photos)
+        print(f"machine: {os.cpu_count()} cores; load average {load_average()}")
 
-        ours, raw = [], []
-        for run in range(args.repeat):
-            t0 = time.perf_counter()
-            with ProcessPoolExecutor(args.workers) as pool:
-                list(pool.map(raw_sift, [str(p) for p in photos], chunksize=4))
-            raw.append(args.photos / (time.perf_counter() - t0))
-            t0 = time.perf_counter()
-            summary = ingest(
-                engine,
-                root,
-                [root / "photos"],
-                IngestOptions(collection=f"photos{run}", workers=args.workers, progress=False),
-            )
-            ours.append(args.photos / (time.perf_counter() - t0))
-            assert summary.ingested == args.photos, summary.as_dict()
-        ratios = [a / b for a, b in zip(ours, raw, strict=True)]
-        print(f"photos: {args.photos} x {args.repeat} runs, {args.workers} processes")
-        print(f"  raw OpenCV imread+resize+SIFT  median {statistics.median(raw):6.2f} images/s")
-        print(f"  geolocate ingest               median {statistics.median(ours):6.2f} images/s")
-        print(
-            f"  ratio ingest/raw               median {statistics.median(ratios):6.3f} "
-            f"(min {min(ratios):.3f}, max {max(ratios):.3f}; target >= 0.9)"
-        )
-
-        with engine.connect() as conn:
-            n_bytes, n_features = conn.execute(
-                text("SELECT sum(n_bytes), sum(n_features) FROM feature_shards")
-            ).one()
-        print(
-            f"  bytes on disk per feature      {n_bytes / n_features:6.1f} "
-            f"({n_features} features; target <= 150)"
-        )
-
-        manifest = root / "positions.csv"
-        make_manifest(manifest, args.positions)
-        t0 = time.perf_counter()
-        summary = ingest(
-            engine,
-            root,
-            [manifest],
-            IngestOptions(collection="positions", positions_only=True, progress=False),
-        )
-        elapsed = time.perf_counter() - t0
-        assert summary.ingested == args.positions, summary.as_dict()
-        t0 = time.perf_counter()
-        again = ingest(
-            engine,
-            root,
-            [manifest],
-            IngestOptions(collection="positions", positions_only=True, progress=False),
-        )
-        repeat = time.perf_counter() - t0
-        assert again.present == args.positions
-        print(f"positions only: {args.positions} rows")
-        print(
-            f"  first load                     {args.positions / elapsed:9.0f} rows/s "
-            f"({elapsed:.1f} s; target >= 100000)"
-        )
-        print(f"  re-run (all present)           {args.positions / repeat:9.0f} rows/s")
+        if args.photos:
+            photos_bench(engine, root, args)
+        if args.positions:
+            positions_bench(engine, root, args.positions)
         engine.dispose()
     finally:
         cluster.stop()

@@ -72,36 +72,48 @@ def consistent_geom(engine: Engine) -> bool:
         )
 
 
-MESSY = [
+# Rows COPY takes but the set-based checks do not: Python checks them again.
+CHECKED_AGAIN = [
     "db/a.jpg,55.70,13.20,90",
-    "db/b.jpg,north,13.2,0",  # not a number
-    "db/c.jpg,55.7",  # fewer columns
     "../outside.jpg,55.7,13.2,",  # outside the folder
     "db/./d.jpg,55.71,13.21,",  # normalised by Python, stored
     "db/e.jpg,nan,13.2,",  # not finite
     "db/f.jpg,0,0,",  # null island
     "db/g.jpg,95,13.2,",  # out of range
-    "db/h.jpg,55.72,13.22,1_0",  # Python reads 1_0 as 10
-    "db/i.jpg,55.73,0x10,",  # PostgreSQL alone reads hex
+    "db/h.jpg,,13.2,",  # no latitude
     " db/j.jpg ,55.74,13.24,",  # Python strips the path
     "db/a.jpg,55.75,13.25,",  # listed again: the first line wins
-    "",  # a blank line
     "db/k.jpg,55.76,13.26,inf",  # heading not finite
+    "db/.hidden.jpg,55.77,13.27,",  # a dot segment: Python decides (stored)
+    "Straße/ö.jpg,55.78,13.28,",  # not ASCII inside: taken as it is
+]
+# Rows COPY refuses: their chunk is read by Python.
+REFUSED = [
+    "db/b.jpg,north,13.2,0",  # not a number
+    "db/c.jpg,55.7",  # fewer columns
+    "db/h2.jpg,55.72,13.22,1_0",  # Python reads 1_0 as 10
+    "db/i.jpg,55.73,0x10,",  # PostgreSQL alone reads hex
+    "",  # a blank line
 ]
 
 
-@pytest.mark.parametrize("clean_rows", [0, 3000])
+@pytest.mark.parametrize(
+    ("messy", "chunk_bytes"), [(CHECKED_AGAIN, 16 << 20), (CHECKED_AGAIN + REFUSED, 4096)]
+)
 def test_bulk_load_stores_and_reports_what_the_row_reader_would(
-    engine: Engine, tmp_path: Path, clean_rows: int
+    engine: Engine,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    messy: list[str],
+    chunk_bytes: int,
 ) -> None:
+    monkeypatch.setattr(bulk, "CHUNK_BYTES", chunk_bytes)
     manifest = tmp_path / "set" / "m.csv"
     manifest.parent.mkdir()
-    clean = [
-        f"db/p{i:05d}.jpg,{55 + i * 1e-5:.7f},{13 + i * 2e-5:.7f},{i % 360}"
-        for i in range(clean_rows)
-    ]
-    # The messy rows land in the middle of a chunk of clean rows, and in a CRLF file.
-    lines = clean[: clean_rows // 2] + MESSY + clean[clean_rows // 2 :]
+    n = 3000
+    clean = [f"db/p{i:05d}.jpg,{55 + i * 1e-5:.7f},{13 + i * 2e-5:.7f},{i % 360}" for i in range(n)]
+    # The messy rows land in the middle of the clean ones, in a CRLF file.
+    lines = clean[: n // 2] + messy + clean[n // 2 :]
     manifest.write_bytes(("path,lat,lon,heading\r\n" + "\r\n".join(lines) + "\r\n").encode())
     items, messages = reference(manifest)
     summary = ingest(engine, tmp_path, [manifest], options())
@@ -110,7 +122,7 @@ def test_bulk_load_stores_and_reports_what_the_row_reader_would(
     for path, item in items.items():
         assert got[path] == (item.lat, item.lon, item.heading_deg)
     assert {str(e) for _, e in summary.failures} == messages
-    assert any(f"m.csv:{clean_rows // 2 + 3}: lat 'north' is not a number" in m for m in messages)
+    assert any(f"m.csv:{n // 2 + 5}: lat 'nan' is not finite" in m for m in messages)
     assert summary.ingested == len(items) and summary.present == 1  # db/a.jpg again
     assert consistent_geom(engine)
     with engine.connect() as conn:
@@ -120,6 +132,13 @@ def test_bulk_load_stores_and_reports_what_the_row_reader_would(
     again = ingest(engine, tmp_path, [manifest], options())
     assert (again.ingested, again.present) == (0, len(items) + 1)
     assert stored(engine) == got
+    # Which rows took which road: COPY for the clean chunks, Python for the rest.
+    outcome = bulk.register_manifest(engine, manifest, "c", max_pixels=1 << 27)
+    refused_chunks = len(messy) > len(CHECKED_AGAIN)
+    assert outcome.copied_rows >= (n // 2 if refused_chunks else n + len(messy) - 1)
+    taken = 3  # db/a.jpg twice and Straße/ö.jpg pass the set-based checks
+    assert outcome.python_rows >= len(CHECKED_AGAIN) - taken
+    assert outcome.python_rows < n // 2 if refused_chunks else outcome.python_rows == 9
 
 
 def test_quoted_manifest_is_read_by_python_with_the_same_result(

@@ -21,12 +21,14 @@ import bisect
 import csv
 import io
 import os
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 import psycopg
 from psycopg import errors, sql
 from sqlalchemy import Connection, Engine
@@ -49,7 +51,8 @@ BULK_MIN_ROWS = 100_000  # smaller loads always insert into the live indexes
 BULK_SHARE = 0.5  # rebuild the indexes when the new rows are >= this share of the table
 LOCK_TIMEOUT = "10s"  # waiting longer for readers to leave images: insert row by row
 SRID_SAMPLE_ROWS = 100_000  # a new collection's SRID: the UTM zone of its first rows' median
-SESSION = {"work_mem": "256MB", "maintenance_work_mem": "512MB"}
+SESSION = {"work_mem": "256MB", "maintenance_work_mem": "1GB"}
+TEMP_BUFFERS = "256MB"  # the staging table's pages stay in memory
 
 Cur = psycopg.Cursor[tuple[Any, ...]]
 
@@ -61,6 +64,13 @@ class Outcome:
     duplicates: list[tuple[str, str]] = field(default_factory=list)
     failures: list[tuple[str, RejectedItem]] = field(default_factory=list)
     rebuilt_indexes: bool = False
+    copied_rows: int = 0  # rows that went through COPY and the set-based checks
+    python_rows: int = 0  # rows checked in Python (a chunk COPY refused, or a row SQL did not take)
+    seconds: dict[str, float] = field(default_factory=dict)  # per step, for bench/ingest.py
+
+    def timed(self, step: str, since: float) -> None:
+        now = time.perf_counter()
+        self.seconds[step] = self.seconds.get(step, 0.0) + now - since
 
 
 @dataclass(frozen=True)
@@ -96,8 +106,12 @@ def register_manifest(
         layout, body_offset = _header(handle, manifest, allow_outside, role)
         with engine.begin() as conn:
             load = _Load(conn, layout, collection, srid, max_pixels, outcome)
+            t = time.perf_counter()
             load.stage(handle, body_offset, advance)
+            outcome.timed("stage", t)
             load.finish()
+            t = time.perf_counter()
+        outcome.timed("commit", t)
     return outcome
 
 
@@ -134,16 +148,27 @@ def _chunks(handle: BinaryIO, offset: int, first_line: int) -> Iterator[_Chunk]:
         carry = data[cut:]
 
 
-def _copyable(data: bytes) -> bool:
-    """Whether PostgreSQL's CSV parser reads these lines as Python's csv does, line by line.
+@dataclass(frozen=True)
+class _Bytes:
+    """What a look at a chunk's bytes tells (single-byte searches run at memory speed)."""
 
-    Quotes are left out by the caller; "\\." ends COPY data; a hex number is accepted by
-    PostgreSQL only; a lone CR ends a line for Python only.
-    """
-    if b"\x00" in data or b"\\." in data or b"0x" in data or b"0X" in data:
-        return False
-    cr = data.count(b"\r")
-    return cr == 0 or cr == data.count(b"\r\n")
+    quoted: bool  # a '"': csv must read from here on (a quoted field may span lines)
+    copyable: bool  # PostgreSQL's CSV parser reads these lines as Python's csv does
+    n_lines: int
+
+
+def _look(data: bytes) -> _Bytes:
+    """Quotes, and what only one of the two parsers accepts: "\\." ends COPY data, a hex
+    number is read by PostgreSQL only, a lone CR ends a line for Python only, NUL."""
+    copyable = not (
+        b"\x00" in data
+        or (b"\\" in data and b"\\." in data)
+        or (b"x" in data and b"0x" in data)
+        or (b"X" in data and b"0X" in data)
+        or (b"\r" in data and data.count(b"\r") != data.count(b"\r\n"))
+    )
+    n_lines = data.count(b"\n") + (not data.endswith(b"\n"))
+    return _Bytes(b'"' in data, copyable, n_lines)
 
 
 @contextmanager
@@ -180,8 +205,17 @@ class _Load:
         self.outcome = outcome
         self.col: catalogue.Collection | None = None
         self.copied: list[_Span] = []  # chunks in the staging table, for re-reading lines
+        # Names beside the manifest: a row can have a photo on disk only under one of them.
+        try:
+            self.beside = {os.fsencode(n) for n in os.listdir(layout.base)}
+        except OSError:
+            self.beside = set()
+        self.maybe_on_disk = False
         for key, value in SESSION.items():
             self.cur.execute("SELECT set_config(%s, %s, true)", (key, value))
+        # Only before the session's first temporary table (a pooled session may have had one).
+        with suppress(errors.InvalidParameterValue), _savepoint(self.cur, "temp_buffers"):
+            self.cur.execute("SELECT set_config('temp_buffers', %s, true)", (TEMP_BUFFERS,))
         # A killed client must not leave its backend working (and holding locks) to the end.
         with suppress(errors.UndefinedObject), _savepoint(self.cur, "session_check"):
             self.cur.execute("SET LOCAL client_connection_check_interval = 1000")
@@ -190,16 +224,18 @@ class _Load:
     def stage(self, handle: BinaryIO, offset: int, advance: Callable[[int], object]) -> None:
         copy = bulk_sql.copy_statement(self.staging)
         for chunk in _chunks(handle, offset, 2):
-            n_lines = chunk.data.count(b"\n") + (not chunk.data.endswith(b"\n"))
-            if b'"' in chunk.data:  # a quoted field may run past any cut: csv reads the rest
+            look = _look(chunk.data)
+            n_lines = look.n_lines
+            if look.quoted:  # a quoted field may run past any cut: csv reads the rest
                 handle.seek(chunk.offset)
                 text = io.TextIOWrapper(handle, encoding="utf-8", newline="")
                 self._python(manifest_rows(self.layout, text, chunk.first_line))
                 text.detach()
                 advance(n_lines)
                 return
-            if _copyable(chunk.data) and self._copy(copy, chunk):
+            if look.copyable and self._copy(copy, chunk):
                 self.copied.append(_Span(chunk.offset, len(chunk.data), chunk.first_line))
+                self.maybe_on_disk = self.maybe_on_disk or self._names_beside(chunk.data)
             else:
                 self._python(self._chunk_rows(chunk))
             advance(n_lines)
@@ -210,9 +246,26 @@ class _Load:
                 self.cur.execute("SELECT setval('manifest_line', %s, false)", (chunk.first_line,))
                 with self.cur.copy(statement) as copy:
                     copy.write(chunk.data)
+                self.outcome.copied_rows += self.cur.rowcount
             return True
         except psycopg.DataError:  # a short row, a word for a number, not UTF-8...
             return False
+
+    def _names_beside(self, data: bytes) -> bool:
+        """Whether a line starts with a name found beside the manifest, then '/' or ','."""
+        if len(self.beside) > 64:
+            return True
+        arr = np.frombuffer(data, np.uint8)
+        starts = np.flatnonzero(arr == 10) + 1
+        starts = np.concatenate([[0], starts])
+        for name in self.beside:
+            at = starts[starts + len(name) < len(arr)]
+            for k, byte in enumerate(name):
+                at = at[arr[at + k] == byte]
+            after = arr[at + len(name)]
+            if ((after == ord("/")) | (after == ord(","))).any():
+                return True
+        return False
 
     def _chunk_rows(self, chunk: _Chunk) -> Iterator[Item | BadRow]:
         try:
@@ -226,9 +279,12 @@ class _Load:
 
     def finish(self) -> None:
         cur, staging = self.cur, self.staging
+        t = time.perf_counter()
+        staged = self.outcome.copied_rows
         if self.layout.role is not None and "role" in staging.field:
             statement, params = bulk_sql.role_skip(staging, self.layout.role)
             cur.execute(statement, params)
+            staged -= cur.rowcount
         cond, params = bulk_sql.accepted(staging, self.layout.role)
         cur.execute(
             sql.SQL(
@@ -236,11 +292,14 @@ class _Load:
             ).format(cond),
             params,
         )
+        staged -= cur.rowcount
         self._python(self._reread(sorted(int(r[0]) for r in cur.fetchall())))
         cur.execute("ANALYZE manifest_rows")  # so that the joins below get hash plans
-        self._python(self._on_disk())
-        cur.execute("SELECT count(*) FROM manifest_rows")
-        staged = int(cur.fetchone()[0])  # type: ignore[index]
+        if self.maybe_on_disk:
+            on_disk = list(self._on_disk())
+            staged -= len(on_disk)
+            self._python(on_disk)
+        self.outcome.timed("check", t)
         if staged:
             col = self._collection_from_staging()
             inserted = self._insert(col, staged)
@@ -255,6 +314,7 @@ class _Load:
         """Check rows in Python and register the good ones as ingest has always done."""
         batch: list[Item] = []
         for row in rows:
+            self.outcome.python_rows += 1
             if isinstance(row, BadRow):
                 self.outcome.failures.append((row.path, row.error))
                 continue
@@ -340,15 +400,16 @@ class _Load:
             return self.col
         # The SRID of a new collection comes from the median of its first rows, as ever.
         lat, lon = self.staging.col("lat"), self.staging.col("lon")
-        self.cur.execute(
-            sql.SQL(
-                "SELECT percentile_cont(0.5) WITHIN GROUP (ORDER BY {lon}), "
-                "percentile_cont(0.5) WITHIN GROUP (ORDER BY {lat}) FROM manifest_rows "
-                "WHERE line < (SELECT min(line) FROM manifest_rows) + %s"
-            ).format(lat=lat, lon=lon),
-            (SRID_SAMPLE_ROWS,),
-        )
-        lon_median, lat_median = self.cur.fetchone()  # type: ignore[misc]
+        median = sql.SQL(
+            "SELECT percentile_cont(0.5) WITHIN GROUP (ORDER BY {lon}), "
+            "percentile_cont(0.5) WITHIN GROUP (ORDER BY {lat}) FROM manifest_rows "
+            "WHERE line < %s"
+        ).format(lat=lat, lon=lon)
+        for before in (self.copied[0].first_line + SRID_SAMPLE_ROWS, None):
+            self.cur.execute(median, (before if before is not None else 1 << 62,))
+            lon_median, lat_median = self.cur.fetchone()  # type: ignore[misc]
+            if lon_median is not None:
+                break
         return self._collection([(float(lon_median), float(lat_median))])
 
     def _insert(self, col: catalogue.Collection, staged: int) -> int:
@@ -366,6 +427,7 @@ class _Load:
             if inserted is not None:
                 self.outcome.rebuilt_indexes = True
                 return inserted
+        t = time.perf_counter()
         try:
             with _savepoint(cur, "plain"):
                 cur.execute(bulk_sql.insert_statement(self.staging, careful=False), params)
@@ -375,6 +437,7 @@ class _Load:
             inserted = cur.rowcount
         if inserted >= BULK_MIN_ROWS:
             cur.execute("ANALYZE images")
+        self.outcome.timed("insert", t)
         return inserted
 
     def _drop_registered(self, params: dict[str, object]) -> int:
@@ -406,14 +469,18 @@ class _Load:
                                 "WHERE a.{p} = b.{p} AND a.line > b.line"
                             ).format(p=p)
                         )
+                    t = time.perf_counter()
                     rebuild = bulk_sql.images_rebuild(cur)
                     for statement in rebuild.drops:
                         cur.execute(statement)
                     cur.execute(bulk_sql.insert_statement(self.staging, careful=False), params)
                     inserted = cur.rowcount
+                    self.outcome.timed("insert", t)
+                    t = time.perf_counter()
                     for statement in rebuild.creates:
                         cur.execute(statement)
                     cur.execute("ANALYZE images")
+                    self.outcome.timed("indexes", t)
                     return inserted
             except errors.UniqueViolation:
                 continue

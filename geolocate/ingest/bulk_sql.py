@@ -44,7 +44,7 @@ def create_staging(cur: Cursor[tuple[object, ...]], layout: ManifestLayout) -> S
         )
         for name, col in zip(layout.header, columns, strict=True)
     ]
-    cur.execute("CREATE TEMP SEQUENCE manifest_line")
+    cur.execute("CREATE TEMP SEQUENCE manifest_line CACHE 10000")  # no lock per row
     cur.execute(
         sql.SQL(
             "CREATE TEMP TABLE manifest_rows "
@@ -76,15 +76,18 @@ def accepted(staging: Staging, role: str | None) -> tuple[sql.Composed, dict[str
     """The condition of a row stored as it is; every other row goes back to Python.
 
     A path is taken only when joining it to the manifest's folder needs no normalisation
-    (relative, no empty, '.' or '..' segment, nothing to strip), so it cannot lead outside;
+    (relative, no empty or dot segment, nothing to strip), so it cannot lead outside;
     lat and lon must be in range and not (0, 0), heading and altitude finite (COPY has
     already parsed them as numbers; NaN compares above infinity in PostgreSQL).
     """
     p, lat, lon = staging.col("path"), staging.col("lat"), staging.col("lon")
+    # Cheap tests of the first and last characters (printable ASCII: nothing to strip;
+    # not '/' or '.'), no '//' and no segment starting with '.': no '.', '..' or hidden
+    # name, so the joined path is the folder + '/' + the path, as normpath would leave it.
     templates = [
-        "{p} IS NOT NULL AND {p} = btrim({p}, %(ws)s)",
-        "left({p}, 1) <> '/' AND right({p}, 1) <> '/' AND strpos({p}, '//') = 0",
-        "strpos('/' || {p} || '/', '/./') = 0 AND strpos('/' || {p} || '/', '/../') = 0",
+        "ascii({p}) BETWEEN 33 AND 126 AND ascii(right({p}, 1)) BETWEEN 33 AND 126",
+        "{p} NOT LIKE '/%%' AND {p} NOT LIKE '.%%' AND {p} NOT LIKE '%%/'",
+        "strpos({p}, '//') = 0 AND strpos({p}, '/.') = 0",
         "abs({lat}) <= 90 AND abs({lon}) <= 180",
         "NOT (abs({lat}) < 1e-6 AND abs({lon}) < 1e-6)",
     ]
@@ -94,7 +97,7 @@ def accepted(staging: Staging, role: str | None) -> tuple[sql.Composed, dict[str
             parts.append(
                 sql.SQL("({c} IS NULL OR abs({c}) < 'Infinity')").format(c=staging.col(name))
             )
-    params: dict[str, object] = {"ws": WHITESPACE}
+    params: dict[str, object] = {}
     if role is not None:
         parts.append(sql.SQL("{r} = %(role)s").format(r=staging.col("role")))
         params["role"] = role
@@ -138,10 +141,13 @@ class Rebuild:
 
 
 def images_rebuild(cur: Cursor[tuple[object, ...]]) -> Rebuild:
-    """Every index and constraint of images but the primary key, read from the catalog.
+    """images' indexes and constraints but the primary key and partial indexes.
 
-    Read rather than listed here, so that what a later migration adds is rebuilt as well.
-    Unique ones are recreated first (a duplicate fails fast), foreign keys last.
+    Read from the catalog rather than listed here, so that what a later migration adds is
+    rebuilt as well. Partial indexes stay live: ours leave out the NULLs that rows
+    registered by position have (shard, content hash), so those rows cost them nothing,
+    and rebuilding them would scan the whole table. Unique ones are recreated first (a
+    duplicate fails fast), foreign keys last.
     """
     cur.execute(
         "SELECT conname, contype, pg_get_constraintdef(oid) FROM pg_constraint "
@@ -152,6 +158,7 @@ def images_rebuild(cur: Cursor[tuple[object, ...]]) -> Rebuild:
     cur.execute(
         "SELECT c.relname, pg_get_indexdef(i.indexrelid), i.indisunique FROM pg_index i "
         "JOIN pg_class c ON c.oid = i.indexrelid WHERE i.indrelid = 'images'::regclass "
+        "AND i.indpred IS NULL "
         "AND NOT EXISTS (SELECT 1 FROM pg_constraint k WHERE k.conrelid = i.indrelid "
         "AND k.conindid = i.indexrelid AND k.contype IN ('p', 'u', 'x')) "
         "ORDER BY NOT i.indisunique, c.relname"
