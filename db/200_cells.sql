@@ -68,7 +68,8 @@ SELECT
         ELSE 'built'
     END                                              AS index_status,
     cl.centre,
-    cl.created_at
+    cl.created_at,
+    x.backend                                        AS index_backend
 FROM cell_sets s
 JOIN collections c ON c.id = s.collection_id
 JOIN cell_set_cells sc ON sc.set_id = s.id
@@ -78,7 +79,8 @@ LEFT JOIN cell_indexes x ON x.cell_id = cl.id
 WHERE s.id = current_cell_set(s.collection_id);
 COMMENT ON VIEW cell_stats IS
     'one row per cell of the current set of each collection; index_status: built, stale '
-    '(members changed since the index was built) or missing';
+    '(members changed since the index was built) or missing; index_backend: flann-kdtree or '
+    'faiss-ivfsq8';
 
 -- Cells of the current sets whose circles intersect a prior region (WGS84; SRID 0 is read
 -- as WGS84). Exact for circles: the prior is transformed into each collection's SRID and a

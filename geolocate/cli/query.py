@@ -8,13 +8,14 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.table import Table
+from sqlalchemy import Engine
 
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError, GeolocateError, RejectedItem
 from geolocate.index import build as index_build
-from geolocate.index.flann import IndexParams
+from geolocate.index.folder import Params, params_for
 from geolocate.ingest import catalogue
 from geolocate.ingest.sources import IMAGE_SUFFIXES
 from geolocate.parallel import progress_bar
@@ -28,7 +29,8 @@ out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 index_app = typer.Typer(
-    help="Per-cell FLANN indexes.\n\nExample: geolocate index build --collection lund",
+    help="Per-cell nearest-neighbour indexes (FLANN kd-trees, or faiss IVF-SQ8).\n\n"
+    "Example: geolocate index build --collection lund",
     no_args_is_help=True,
 )
 
@@ -40,19 +42,35 @@ def build(
     cells: Annotated[
         str, typer.Option("--cells", help="stale (default), all, or cell ids: 3,7,12")
     ] = "stale",
-    trees: Annotated[int, typer.Option("--trees", help="Randomized kd-trees per cell.", min=1)] = 4,
+    backend: Annotated[
+        str | None,
+        typer.Option(
+            "--backend",
+            help="flann (kd-trees, the default) or faiss-ivfsq8 (compact: ~150 B/feature). "
+            "Default: what the collection's indexes use.",
+        ),
+    ] = None,
+    trees: Annotated[
+        int | None, typer.Option("--trees", help="flann: randomized kd-trees per cell (4).", min=1)
+    ] = None,
+    nprobe: Annotated[
+        int | None,
+        typer.Option("--nprobe", help="faiss-ivfsq8: inverted lists probed (24).", min=1),
+    ] = None,
     workers: Annotated[
         int, typer.Option("--workers", "-j", help="Cells built at once (0: all cores).", min=0)
     ] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Build the FLANN index of every cell whose index is missing, stale or damaged.
+    """Build the index of every cell whose index is missing, stale or damaged.
 
-    An index is stale when its cell's members or the parameters changed; a damaged one
-    (checked against its manifest) is rebuilt, never used. A build killed midway leaves the
-    previous index in service. Each cell's workers hold its descriptors in memory.
+    An index is stale when its cell's members, the backend or the parameters changed; a
+    damaged one (checked against its manifest) is rebuilt, never used. A build killed
+    midway leaves the previous index in service. Each cell's workers hold its descriptors
+    in memory. Without --backend a collection keeps the backend its indexes use (FLANN
+    for a new one).
 
-    Example: geolocate index build --collection lund --workers 2
+    Example: geolocate index build --collection lund --workers 2 --backend faiss-ivfsq8
     """
     settings = settings_of(ctx)
     engine = open_catalogue(settings)
@@ -68,7 +86,7 @@ def build(
             raise ConfigError(
                 f"--cells {cells!r}: expected stale, all, or ids like 3,7,12"
             ) from None
-    params = IndexParams(trees=trees)
+    params = _index_params(engine, col.id, backend, trees, nprobe)
     todo = index_build.plan(engine, settings.data_dir, col.id, which, params)
     results = []
     with progress_bar(not as_json) as progress:
@@ -87,6 +105,25 @@ def build(
     for r in results:
         table.add_row(str(r.cell_id), r.status, r.reason, str(r.n_features), f"{r.seconds:.1f}")
     out.print(table if results else f"all indexes of {collection!r} are up to date")
+
+
+def _index_params(
+    engine: Engine, collection_id: int, backend: str | None, trees: int | None, nprobe: int | None
+) -> Params:
+    """The --backend's parameters; without one, the collection's own (else FLANN's)."""
+    if backend is not None:
+        params_for(backend)  # an unknown name fails first, and alone
+    if backend is None:
+        with engine.connect() as conn:
+            kept = index_build.collection_params(conn, collection_id)
+        if kept is not None and trees is None and nprobe is None:
+            return kept
+        backend = "faiss-ivfsq8" if kept is not None and kept.backend == "faiss-ivfsq8" else "flann"
+    if trees is not None and backend != "flann":
+        raise ConfigError(f"--trees is for --backend flann, not {backend}")
+    if nprobe is not None and backend != "faiss-ivfsq8":
+        raise ConfigError(f"--nprobe is for --backend faiss-ivfsq8, not {backend}")
+    return params_for(backend, trees=trees, nprobe=nprobe)
 
 
 def query(

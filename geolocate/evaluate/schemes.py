@@ -51,6 +51,7 @@ from geolocate.evaluate.tables import summary_rows
 from geolocate.evaluate.truth import QueryCase, load_queries
 from geolocate.index import build as index_build
 from geolocate.index.flann import IndexParams
+from geolocate.index.folder import Params, params_from_dict
 from geolocate.ingest import catalogue
 
 SCHEMES = ("dynamic", "fixed", "single")
@@ -266,7 +267,7 @@ def find_baseline(conn: Connection, collection_id: int, key: dict[str, Any]) -> 
     return None if found is None else int(found)
 
 
-def index_params_of(conn: Connection, set_id: int) -> IndexParams:
+def index_params_of(conn: Connection, set_id: int) -> Params:
     """The index parameters most of a set's cells were built with (default: IndexParams())."""
     params = conn.execute(
         text(
@@ -275,7 +276,7 @@ def index_params_of(conn: Connection, set_id: int) -> IndexParams:
         ),
         {"s": set_id},
     ).scalar_one_or_none()
-    return IndexParams() if params is None else IndexParams.from_dict(dict(params))
+    return IndexParams() if params is None else params_from_dict(dict(params))
 
 
 def prepare_sets(

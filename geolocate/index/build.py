@@ -19,15 +19,15 @@ from sqlalchemy import Connection, Engine, text
 
 from geolocate.database import make_engine, parse_url
 from geolocate.errors import ConfigError, NotReady
-from geolocate.index.flann import (
-    BACKEND,
+from geolocate.index.folder import (
     CorruptIndex,
-    IndexParams,
     LoadedIndex,
     Manifest,
+    Params,
     build,
+    params_from_dict,
 )
-from geolocate.index.flann import verify as verify_files
+from geolocate.index.folder import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool
 
@@ -104,11 +104,15 @@ def index_rows(conn: Connection, cell_ids: list[int]) -> dict[int, IndexRow]:
 
 
 def stale_reason(
-    conn: Connection, data_dir: Path, cell_id: int, row: IndexRow | None, params: IndexParams
+    conn: Connection, data_dir: Path, cell_id: int, row: IndexRow | None, params: Params
 ) -> str | None:
     """Why the cell's index must be (re)built, or None when it is in order (cheap checks)."""
     if row is None:
         return "no index yet"
+    if row.manifest.backend != params.backend:
+        return f"backend changed ({row.manifest.backend} -> {params.backend})"
+    if row.params.get("layout") != params.as_dict()["layout"]:
+        return "built by an older version (index layout changed)"
     if row.params != params.as_dict():
         return "parameters changed"
     if not (data_dir / row.path).is_dir():
@@ -123,7 +127,7 @@ def plan(
     data_dir: Path,
     collection_id: int,
     which: str | list[int],
-    params: IndexParams,
+    params: Params,
     verify: bool = True,
     cell_set_id: int | None = None,
 ) -> list[tuple[int, str]]:
@@ -169,7 +173,7 @@ def plan(
 
 
 def build_cell(
-    url: str, data_dir: Path, collection_id: int, cell_id: int, reason: str, params: IndexParams
+    url: str, data_dir: Path, collection_id: int, cell_id: int, reason: str, params: Params
 ) -> BuildResult:
     """Build one cell's index and put it in service (runs in a worker process)."""
     started = time.perf_counter()
@@ -200,7 +204,7 @@ def _build_locked(
     collection_id: int,
     cell_id: int,
     reason: str,
-    params: IndexParams,
+    params: Params,
     started: float,
 ) -> BuildResult:
     with engine.connect() as conn:
@@ -227,7 +231,7 @@ def _build_locked(
             ),
             {
                 "c": cell_id,
-                "b": BACKEND,
+                "b": params.backend,
                 "p": json.dumps(params.as_dict()),
                 "path": rel,
                 "m": manifest.to_json(),
@@ -245,7 +249,7 @@ def build_many(
     data_dir: Path,
     collection_id: int,
     todo: list[tuple[int, str]],
-    params: IndexParams,
+    params: Params,
     workers: int,
 ) -> Iterator[BuildResult]:
     url = engine.url.render_as_string(hide_password=False)
@@ -254,10 +258,28 @@ def build_many(
 
 
 def _build_task(
-    task: tuple[int, str], url: str, data_dir: Path, collection_id: int, params: IndexParams
+    task: tuple[int, str], url: str, data_dir: Path, collection_id: int, params: Params
 ) -> BuildResult:
     cell_id, reason = task
     return build_cell(url, data_dir, collection_id, cell_id, reason, params)
+
+
+def collection_params(
+    conn: Connection, collection_id: int, cell_set_id: int | None = None
+) -> Params | None:
+    """The parameters most of a cell set's indexes were built with (None: no index yet).
+
+    What `index build` keeps when given no --backend: a collection stays on its backend.
+    """
+    params = conn.execute(
+        text(
+            "SELECT x.params FROM cell_set_cells sc JOIN cell_indexes x ON x.cell_id = sc.cell_id "
+            "WHERE sc.set_id = coalesce(CAST(:s AS int), current_cell_set(:c)) "
+            "GROUP BY x.params ORDER BY count(*) DESC, x.params::text LIMIT 1"
+        ),
+        {"c": collection_id, "s": cell_set_id},
+    ).scalar_one_or_none()
+    return None if params is None else params_from_dict(dict(params))
 
 
 def load(engine: Engine, data_dir: Path, cell_id: int) -> LoadedIndex:

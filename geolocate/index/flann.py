@@ -1,23 +1,18 @@
-"""A FLANN randomized kd-tree forest over uint8 descriptors, saved with a verified manifest.
+"""The FLANN backend: a randomized kd-tree forest over uint8 descriptors (the default).
 
-FLANN's index file holds the trees but not the descriptors, carries no checksum, and
-returns garbage when loaded against the wrong descriptor matrix (or crashes on a damaged
-file). So an index lives in a folder with everything it needs and a manifest:
+Files in the index folder (see index.folder for the folder, manifest and swap):
 
-    flann.idx     FLANN's save_index output
-    desc.npy      the (n, 128) uint8 descriptor matrix the trees point into
-    rows.npy      per descriptor: image id and keypoint x, y, angle (ROW_DTYPE)
-    manifest.json sizes and sha256 of the three files, parameters, library versions
+    flann.idx     FLANN's save_index output (the trees, not the descriptors)
+    desc.npy      the (n, 128) uint8 descriptor matrix the trees point into, memory-mapped
 
-and nothing is handed to FLANN before the files match the manifest the catalogue recorded.
-A folder is built under a temporary name, flushed and renamed, so readers never see half.
+In memory FLANN's trees cost 64 bytes per feature per tree (two 32-byte nodes per point:
+the randomized trees split down to single points), beside the 128 of the descriptors.
+
+``build``, ``LoadedIndex``, ``Manifest``, ``CorruptIndex``, ``verify`` and ``ROW_DTYPE``
+are re-exported here, where callers have always found them; they dispatch on the backend.
 """
 
-import json
-import os
-import shutil
-import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -25,16 +20,32 @@ from typing import Any
 import numpy as np
 import pyflann
 
-from geolocate.errors import GeolocateError
-from geolocate.hashing import sha256_hex
+from geolocate.index.folder import (  # the entry points, where they always were
+    LAYOUT,
+    CorruptIndex,
+    LoadedIndex,
+    Manifest,
+    build,
+    verify,
+)
+from geolocate.index.rows import ROW_DTYPE
 
-ROW_DTYPE = np.dtype([("image_id", "<i8"), ("x", "<f4"), ("y", "<f4"), ("angle", "<f4")])
-FILES = ("flann.idx", "desc.npy", "rows.npy")
+__all__ = [
+    "BACKEND",
+    "FILES",
+    "LAYOUT",
+    "ROW_DTYPE",
+    "CorruptIndex",
+    "IndexParams",
+    "LoadedIndex",
+    "Manifest",
+    "Searcher",
+    "build",
+    "verify",
+]
+
 BACKEND = "flann-kdtree"
-
-
-class CorruptIndex(GeolocateError):
-    """An index folder is missing, damaged, or does not match its catalogue manifest."""
+FILES = ("flann.idx", "desc.npy")
 
 
 @dataclass(frozen=True)
@@ -42,8 +53,12 @@ class IndexParams:
     trees: int = 4
     seed: int = 1  # FLANN picks split dimensions at random: fixed for reproducible builds
 
+    @property
+    def backend(self) -> str:
+        return BACKEND
+
     def as_dict(self) -> dict[str, Any]:
-        return {"algorithm": "kdtree", **asdict(self)}
+        return {"algorithm": "kdtree", **asdict(self), "layout": LAYOUT}
 
     @classmethod
     def from_dict(cls, params: dict[str, Any]) -> "IndexParams":
@@ -51,105 +66,30 @@ class IndexParams:
         return cls(trees=int(params["trees"]), seed=int(params["seed"]))
 
 
-@dataclass(frozen=True)
-class Manifest:
-    backend: str
-    params: dict[str, Any]
-    n_features: int
-    files: dict[str, dict[str, Any]]  # name -> {"bytes": int, "sha256": str}
-    versions: dict[str, str] = field(default_factory=dict)
-
-    def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True, indent=1)
-
-    @classmethod
-    def from_json(cls, text: str) -> "Manifest":
-        return cls(**json.loads(text))
-
-
-def library_versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
     return {"pyflann-py3": version("pyflann-py3"), "numpy": np.__version__}
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+def write(folder: Path, desc: np.ndarray, params: IndexParams) -> dict[str, Any]:
+    np.save(folder / "desc.npy", desc, allow_pickle=False)
+    flann = pyflann.FLANN()
+    flann.build_index(desc, algorithm="kdtree", trees=params.trees, random_seed=params.seed)
+    flann.save_index(str(folder / "flann.idx").encode())  # pyflann passes c_char_p: bytes
+    flann.delete_index()
+    return {}
 
 
-def build(
-    parent: Path, name: str, desc: np.ndarray, rows: np.ndarray, params: IndexParams
-) -> tuple[Path, Manifest]:
-    """Build and save an index folder ``parent/<name>.<uuid>``; returns it and its manifest."""
-    if desc.dtype != np.uint8 or desc.ndim != 2 or desc.shape[1] != 128:
-        raise TypeError(f"expected (n, 128) uint8 descriptors, got {desc.dtype} {desc.shape}")
-    if len(desc) != len(rows) or rows.dtype != ROW_DTYPE:
-        raise TypeError("rows must be ROW_DTYPE records, one per descriptor")
-    parent.mkdir(parents=True, exist_ok=True)
-    final = parent / f"{name}.{uuid.uuid4().hex[:12]}"
-    tmp = final.with_name(final.name + ".tmp")
-    tmp.mkdir()
-    try:
-        np.save(tmp / "desc.npy", np.ascontiguousarray(desc), allow_pickle=False)
-        np.save(tmp / "rows.npy", rows, allow_pickle=False)
-        flann = pyflann.FLANN()
-        flann.build_index(desc, algorithm="kdtree", trees=params.trees, random_seed=params.seed)
-        flann.save_index(str(tmp / "flann.idx").encode())  # pyflann passes c_char_p: bytes
-        flann.delete_index()
-        files = {}
-        for fname in FILES:
-            _fsync(tmp / fname)
-            files[fname] = {
-                "bytes": (tmp / fname).stat().st_size,
-                "sha256": sha256_hex(tmp / fname),
-            }
-        manifest = Manifest(BACKEND, params.as_dict(), len(desc), files, library_versions())
-        (tmp / "manifest.json").write_text(manifest.to_json())
-        _fsync(tmp / "manifest.json")
-        _fsync(tmp)
-        os.rename(tmp, final)
-        _fsync(parent)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return final, manifest
-
-
-def verify(folder: Path, expected: Manifest) -> None:
-    """Raise CorruptIndex unless every file has the size and sha256 the manifest records."""
-    for fname, meta in expected.files.items():
-        path = folder / fname
-        if not path.is_file():
-            raise CorruptIndex(f"index file {path} is missing")
-        size = path.stat().st_size
-        if size != meta["bytes"]:
-            raise CorruptIndex(f"index file {path} has {size} bytes, expected {meta['bytes']}")
-        if sha256_hex(path) != meta["sha256"]:
-            raise CorruptIndex(f"index file {path} does not match its checksum")
-
-
-class LoadedIndex:
-    """A verified index in memory: FLANN trees, descriptors (memory-mapped) and rows."""
-
-    def __init__(self, folder: Path, expected: Manifest) -> None:
-        verify(folder, expected)
-        self.folder = folder
-        self.manifest = expected
-        self.desc = np.load(folder / "desc.npy", mmap_mode="r", allow_pickle=False)
-        self.rows = np.load(folder / "rows.npy", allow_pickle=False)
-        if self.desc.shape != (expected.n_features, 128) or len(self.rows) != len(self.desc):
+class Searcher:
+    def __init__(self, folder: Path, manifest: Manifest) -> None:
+        self.desc: np.ndarray | None = np.load(
+            folder / "desc.npy", mmap_mode="r", allow_pickle=False
+        )
+        if self.desc.shape != (manifest.n_features, 128):
             raise CorruptIndex(f"index in {folder} holds {self.desc.shape}, not its manifest's")
         self._flann = pyflann.FLANN()
         self._flann.load_index(str(folder / "flann.idx").encode(), self.desc)
 
-    def __len__(self) -> int:
-        return len(self.rows)
-
     def search(self, queries: np.ndarray, k: int, checks: int) -> tuple[np.ndarray, np.ndarray]:
-        """k approximate nearest neighbours: row indices and *squared* L2 distances."""
-        k = min(k, len(self))
         idx, dist = self._flann.nn_index(
             np.ascontiguousarray(queries, dtype=np.uint8), k, checks=checks
         )
@@ -157,7 +97,3 @@ class LoadedIndex:
 
     def close(self) -> None:
         self._flann.delete_index()
-
-    @property
-    def file_bytes(self) -> int:
-        return sum(int(m["bytes"]) for m in self.manifest.files.values())

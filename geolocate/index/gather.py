@@ -6,7 +6,7 @@ import numpy as np
 from sqlalchemy import Connection, text
 
 from geolocate.features.store import open_shard
-from geolocate.index.flann import ROW_DTYPE
+from geolocate.index.rows import ROW_DTYPE
 
 
 def gather(conn: Connection, data_dir: Path, image_ids: list[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,8 @@ from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index import build as index_build
 from geolocate.index.cache import IndexCache
-from geolocate.index.flann import CorruptIndex, IndexParams, LoadedIndex
+from geolocate.index.flann import IndexParams
+from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
 from geolocate.ingest import catalogue
 from geolocate.query.match import CellStats, ImageMatch, MatchParams, match_cell
 from geolocate.query.pool import Estimate, Place, PoolParams, Ranked, estimate, pool, rank
@@ -213,7 +214,7 @@ class Localizer:
                 url = self.engine.url.render_as_string(hide_password=False)
                 with self.engine.connect() as conn:
                     row = index_build.index_rows(conn, [cell_id]).get(cell_id)
-                params = IndexParams.from_dict(row.params) if row else IndexParams()
+                params: Params = params_from_dict(row.params) if row else IndexParams()
                 index_build.build_cell(
                     url, self.data_dir, self.collection.id, cell_id, "damaged", params
                 )
