@@ -53,23 +53,30 @@ def exact_nn(desc: np.ndarray, queries: np.ndarray) -> np.ndarray:
     return out
 
 
-def test_rows_take_10_bytes_and_decode_within_their_steps(lund) -> None:  # type: ignore[no-untyped-def]
+def test_rows_take_6_bytes_and_decode_within_their_steps(lund) -> None:  # type: ignore[no-untyped-def]
     _db, _q, _desc, table, _ = lund
-    stored, decoding = row_codec.encode(table)
-    assert stored.dtype.itemsize == 10
-    back = row_codec.Rows(stored, decoding["xy_step"])[np.arange(len(table))]
+    stored, runs, decoding = row_codec.encode(table)
+    assert stored.dtype.itemsize == 6 and len(runs) == len(np.unique(table["image_id"]))
+    back = row_codec.Rows(stored, runs, decoding["xy_step"])[np.arange(len(table))]
     assert np.array_equal(back["image_id"], table["image_id"])
     assert decoding["xy_step"] <= 1 / 64  # Lund photos are 1024 px wide
     assert np.abs(back["x"] - table["x"]).max() <= decoding["xy_step"] / 2
     assert np.abs(back["y"] - table["y"]).max() <= decoding["xy_step"] / 2
     turn = np.abs((back["angle"] - table["angle"] + np.pi) % (2 * np.pi) - np.pi)
     assert turn.max() <= row_codec.ANGLE_STEP
+    # Rows in any order decode the same (they take more runs); -1 reads the last row.
+    shuffled = table[np.random.default_rng(0).permutation(len(table))]
+    s2, r2, d2 = row_codec.encode(shuffled)
+    again = row_codec.Rows(s2, r2, d2["xy_step"])
+    picks = np.array([[0, 5], [len(table) - 1, -1]])
+    assert np.array_equal(again[picks]["image_id"], shuffled["image_id"][picks])
 
 
 def test_faiss_backend_finds_the_true_nearest_neighbour_and_localizes_lund(lund) -> None:  # type: ignore[no-untyped-def]
     db, queries, desc, table, tmp = lund
     folder, manifest = build(tmp, "ivf", desc, table, IvfParams())
-    assert manifest.backend == "faiss-ivfsq8" and set(manifest.files) == {"rows.npy", "ivf.faiss"}
+    assert manifest.backend == "faiss-ivfsq8"
+    assert set(manifest.files) == {"rows.npy", "runs.npy", "ivf.faiss"}
     index = LoadedIndex(folder, manifest)
     assert index.desc is None  # the codes are the descriptors
     q = np.concatenate([f["desc"] for _, f in queries])
@@ -95,7 +102,7 @@ def test_faiss_backend_finds_the_true_nearest_neighbour_and_localizes_lund(lund)
 def test_flann_index_reads_the_same_rows_through_compact_storage(lund) -> None:  # type: ignore[no-untyped-def]
     _db, queries, desc, table, tmp = lund
     folder, manifest = build(tmp, "flann", desc, table, IndexParams())
-    assert manifest.files["rows.npy"]["bytes"] < 10 * len(table) + 200
+    assert manifest.files["rows.npy"]["bytes"] < 6 * len(table) + 200
     index = LoadedIndex(folder, manifest)
     nn, _ = index.search(queries[0][1]["desc"], 4, 128)
     got = index.rows[nn]

@@ -2,7 +2,8 @@
 
 Every backend's index lives in a folder with everything it needs and a manifest:
 
-    rows.npy       per descriptor: image id and keypoint (rows.STORED_ROW_DTYPE, 10 B)
+    rows.npy       per descriptor: its keypoint (rows.STORED_ROW_DTYPE, 6 B)
+    runs.npy       per run of one image's rows: first row and image id (8 B per image)
     <backend's>    FLANN: flann.idx + desc.npy; faiss IVF-SQ8: ivf.faiss (codes = descriptors)
     manifest.json  backend, parameters, sizes and sha256 of every file, library versions
 
@@ -30,7 +31,7 @@ from geolocate.errors import ConfigError, GeolocateError
 from geolocate.hashing import sha256_hex
 from geolocate.index import rows as row_codec
 
-# 2: rows in 10 bytes (rows.py). An index of another layout is stale (rebuilt by
+# 2: rows in 6 bytes + image runs (rows.py). An index of another layout is stale (rebuilt by
 # `index build`) and refused by LoadedIndex, never read with the wrong dtype.
 LAYOUT = 2
 BACKENDS = {"flann-kdtree": "geolocate.index.flann", "faiss-ivfsq8": "geolocate.index.ivf"}
@@ -127,16 +128,17 @@ def build(
     if len(desc) != len(rows) or rows.dtype != row_codec.ROW_DTYPE:
         raise TypeError("rows must be ROW_DTYPE records, one per descriptor")
     backend = backend_module(params.backend)
-    stored, decoding = row_codec.encode(rows)
+    stored, runs, decoding = row_codec.encode(rows)
     parent.mkdir(parents=True, exist_ok=True)
     final = parent / f"{name}.{uuid.uuid4().hex[:12]}"
     tmp = final.with_name(final.name + ".tmp")
     tmp.mkdir()
     try:
         np.save(tmp / "rows.npy", stored, allow_pickle=False)
+        np.save(tmp / "runs.npy", runs, allow_pickle=False)
         built = backend.write(tmp, np.ascontiguousarray(desc), params)
         files = {}
-        for fname in ("rows.npy", *backend.FILES):
+        for fname in ("rows.npy", "runs.npy", *backend.FILES):
             fsync(tmp / fname)
             files[fname] = {
                 "bytes": (tmp / fname).stat().st_size,
@@ -183,9 +185,14 @@ class LoadedIndex:
         self.folder = folder
         self.manifest = expected
         stored = np.load(folder / "rows.npy", allow_pickle=False)
-        if stored.dtype != row_codec.STORED_ROW_DTYPE or len(stored) != expected.n_features:
+        runs = np.load(folder / "runs.npy", allow_pickle=False)
+        if (
+            stored.dtype != row_codec.STORED_ROW_DTYPE
+            or runs.dtype != row_codec.RUN_DTYPE
+            or len(stored) != expected.n_features
+        ):
             raise CorruptIndex(f"index in {folder} holds rows {stored.dtype}, not its manifest's")
-        self.rows = row_codec.Rows(stored, float(expected.rows["xy_step"]))
+        self.rows = row_codec.Rows(stored, runs, float(expected.rows["xy_step"]))
         self._searcher: Searcher = backend_module(expected.backend).Searcher(folder, expected)
         self.desc = self._searcher.desc
 

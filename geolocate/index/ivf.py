@@ -58,7 +58,8 @@ class IvfParams:
         )
 
     def nlist(self, n: int) -> int:
-        return max(1, min(n, round(self.lists_per_sqrt_n * math.sqrt(n))))
+        # faiss's k-means wants >= 39 points per list: small cells get fewer lists.
+        return max(1, min(n // 39, round(self.lists_per_sqrt_n * math.sqrt(n))))
 
 
 def versions() -> dict[str, str]:
