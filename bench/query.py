@@ -1,7 +1,8 @@
 """Query benchmarks on a synthetic city, each against a baseline in the same run.
 
 * latency p50/p95 per stage, without a prior and with a circle prior covering few cells;
-* resident bytes per indexed feature of a loaded 4-tree index (target <= 330 B);
+* resident bytes per indexed feature of the largest cell's index, FLANN (4 trees; target
+  <= 330 B) and faiss-ivfsq8 (target <= 150 B), each loaded in a fresh process;
 * per-feature search throughput of the pipeline's matching against raw FLANN nn_index on
   the same index and features (overhead target <= 1.2x);
 * peak memory of the process.
@@ -13,6 +14,8 @@ import argparse
 import resource
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,15 +31,25 @@ from geolocate.embedded import EmbeddedCluster
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index import build as index_build
+from geolocate.index.folder import build
+from geolocate.index.gather import gather
+from geolocate.index.ivf import IvfParams
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.query.match import MatchParams, match_cell
 from geolocate.query.pipeline import Localizer, QueryOptions
 from geolocate.query.prior import circle
 
 
-def rss_bytes() -> int:
-    with open("/proc/self/statm") as handle:
-        return int(handle.read().split()[1]) * resource.getpagesize()
+def resident(folder: Path, manifest_json: str) -> float:
+    """Bytes per feature a fresh process holds with the index loaded (bench/resident.py)."""
+    out = subprocess.run(
+        [sys.executable, str(Path(__file__).with_name("resident.py")), str(folder)],
+        input=manifest_json,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return float(out.stdout.split()[-1])
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -98,19 +111,22 @@ def main() -> None:
             f"{n_feat} features in cells; ingest {t_ingest:.0f} s, index build {t_index:.0f} s"
         )
 
-        # Resident bytes per feature of the largest cell's index, loaded alone.
+        # Resident bytes per feature of the largest cell's index, each backend loaded alone
+        # in a fresh process (bench/resident.py): an RSS delta in this process would hide
+        # allocations in memory freed by the ingest and build above.
         with engine.connect() as conn:
             big = conn.execute(
                 text("SELECT cell_id FROM cell_indexes ORDER BY n_features DESC LIMIT 1")
             ).scalar_one()
-        before = rss_bytes()
+            row = index_build.index_rows(conn, [big])[big]
+            desc, rows = gather(conn, root, index_build.members(conn, big))
+        flann_b = resident(root / row.path, row.manifest.to_json())
+        folder, manifest = build(root / "bench-ivf", "cell", desc, rows, IvfParams())
+        ivf_b = resident(folder, manifest.to_json())
+        print(f"resident bytes per feature of the largest cell ({len(desc)} features):")
+        print(f"  flann, 4 trees    {flann_b:6.0f}  (target <= 330: FLANN's trees alone take 256)")
+        print(f"  faiss-ivfsq8      {ivf_b:6.0f}  (target <= 150)  ratio {ivf_b / flann_b:.2f}")
         index = index_build.load(engine, root, big)
-        np.asarray(index.desc).sum()  # touch the memory-mapped descriptors
-        resident = (rss_bytes() - before) / len(index)
-        print(
-            f"resident bytes per feature (4 trees, {len(index)} features): {resident:.0f} "
-            "(target <= 330)"
-        )
 
         # Pipeline matching vs raw nn_index on the same index and query features.
         photos = sorted((city / "query").glob("*.jpg"))
