@@ -17,9 +17,6 @@ a re-run gives exactly the uninterrupted result:
 4. ANALYZE.
 """
 
-import bisect
-import csv
-import io
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -28,24 +25,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
-import numpy as np
 import psycopg
 from psycopg import errors, sql
 from sqlalchemy import Connection, Engine
 
-from geolocate.errors import ConfigError, RejectedItem
-from geolocate.ingest import bulk_sql, catalogue
-from geolocate.ingest.sources import (
-    BadRow,
-    Item,
-    ManifestLayout,
-    manifest_layout,
-    manifest_row,
-    manifest_rows,
-)
+from geolocate.errors import RejectedItem
+from geolocate.ingest import bulk_read, bulk_sql, catalogue
+from geolocate.ingest.sources import BadRow, Item, ManifestLayout
 from geolocate.ingest.worker import Failed, Scanned, scan_item
 
-CHUNK_BYTES = 16 << 20  # per COPY: a chunk PostgreSQL refuses is re-read in Python alone
+CHUNK_BYTES = bulk_read.CHUNK_BYTES
 PYTHON_BATCH = 50_000  # rows checked in Python, registered per statement
 BULK_MIN_ROWS = 100_000  # smaller loads always insert into the live indexes
 BULK_SHARE = 0.5  # rebuild the indexes when the new rows are >= this share of the table
@@ -73,22 +62,6 @@ class Outcome:
         self.seconds[step] = self.seconds.get(step, 0.0) + now - since
 
 
-@dataclass(frozen=True)
-class _Chunk:
-    offset: int
-    data: bytes
-    first_line: int
-
-
-@dataclass(frozen=True)
-class _Span:
-    """Where a staged chunk lies in the file (its lines are read again from there)."""
-
-    offset: int
-    size: int
-    first_line: int
-
-
 def register_manifest(
     engine: Engine,
     manifest: Path,
@@ -103,7 +76,7 @@ def register_manifest(
     """Register the positions of every row of ``manifest`` in ``collection``."""
     outcome = Outcome()
     with open(manifest, "rb") as handle:
-        layout, body_offset = _header(handle, manifest, allow_outside, role)
+        layout, body_offset = bulk_read.header(handle, manifest, allow_outside, role)
         with engine.begin() as conn:
             load = _Load(conn, layout, collection, srid, max_pixels, outcome)
             t = time.perf_counter()
@@ -113,62 +86,6 @@ def register_manifest(
             t = time.perf_counter()
         outcome.timed("commit", t)
     return outcome
-
-
-def _header(
-    handle: BinaryIO, manifest: Path, allow_outside: bool, role: str | None
-) -> tuple[ManifestLayout, int]:
-    first = handle.readline()
-    try:
-        text = first.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise ConfigError(f"{manifest}: the header is not UTF-8 text") from None
-    fields = next(csv.reader([text]), [])
-    return manifest_layout(manifest, fields, allow_outside, role), len(first)
-
-
-def _chunks(handle: BinaryIO, offset: int, first_line: int) -> Iterator[_Chunk]:
-    """The file from ``offset`` in pieces of about CHUNK_BYTES that end at a line end."""
-    handle.seek(offset)
-    carry = b""
-    while True:
-        block = handle.read(CHUNK_BYTES)
-        data = carry + block
-        if not block:  # the end: what is left, even without a final newline
-            if data:
-                yield _Chunk(offset, data, first_line)
-            return
-        cut = data.rfind(b"\n") + 1
-        if cut == 0:  # one line longer than a chunk: read on
-            carry = data
-            continue
-        yield _Chunk(offset, data[:cut], first_line)
-        offset += cut
-        first_line += data.count(b"\n", 0, cut)
-        carry = data[cut:]
-
-
-@dataclass(frozen=True)
-class _Bytes:
-    """What a look at a chunk's bytes tells (single-byte searches run at memory speed)."""
-
-    quoted: bool  # a '"': csv must read from here on (a quoted field may span lines)
-    copyable: bool  # PostgreSQL's CSV parser reads these lines as Python's csv does
-    n_lines: int
-
-
-def _look(data: bytes) -> _Bytes:
-    """Quotes, and what only one of the two parsers accepts: "\\." ends COPY data, a hex
-    number is read by PostgreSQL only, a lone CR ends a line for Python only, NUL."""
-    copyable = not (
-        b"\x00" in data
-        or (b"\\" in data and b"\\." in data)
-        or (b"x" in data and b"0x" in data)
-        or (b"X" in data and b"0X" in data)
-        or (b"\r" in data and data.count(b"\r") != data.count(b"\r\n"))
-    )
-    n_lines = data.count(b"\n") + (not data.endswith(b"\n"))
-    return _Bytes(b'"' in data, copyable, n_lines)
 
 
 @contextmanager
@@ -204,12 +121,8 @@ class _Load:
         self.max_pixels = max_pixels
         self.outcome = outcome
         self.col: catalogue.Collection | None = None
-        self.copied: list[_Span] = []  # chunks in the staging table, for re-reading lines
-        # Names beside the manifest: a row can have a photo on disk only under one of them.
-        try:
-            self.beside = {os.fsencode(n) for n in os.listdir(layout.base)}
-        except OSError:
-            self.beside = set()
+        self.copied: list[bulk_read.Span] = []  # staged chunks, for reading lines again
+        self.beside = bulk_read.names_beside(layout)
         self.maybe_on_disk = False
         for key, value in SESSION.items():
             self.cur.execute("SELECT set_config(%s, %s, true)", (key, value))
@@ -223,24 +136,21 @@ class _Load:
 
     def stage(self, handle: BinaryIO, offset: int, advance: Callable[[int], object]) -> None:
         copy = bulk_sql.copy_statement(self.staging)
-        for chunk in _chunks(handle, offset, 2):
-            look = _look(chunk.data)
-            n_lines = look.n_lines
+        for chunk in bulk_read.chunks(handle, offset, 2, CHUNK_BYTES):
+            look = bulk_read.look(chunk.data)
             if look.quoted:  # a quoted field may run past any cut: csv reads the rest
-                handle.seek(chunk.offset)
-                text = io.TextIOWrapper(handle, encoding="utf-8", newline="")
-                self._python(manifest_rows(self.layout, text, chunk.first_line))
-                text.detach()
-                advance(n_lines)
+                self._python(bulk_read.rest_rows(self.layout, handle, chunk))
+                advance(look.n_lines)
                 return
             if look.copyable and self._copy(copy, chunk):
-                self.copied.append(_Span(chunk.offset, len(chunk.data), chunk.first_line))
-                self.maybe_on_disk = self.maybe_on_disk or self._names_beside(chunk.data)
+                self.copied.append(bulk_read.Span(chunk.offset, len(chunk.data), chunk.first_line))
+                if not self.maybe_on_disk:
+                    self.maybe_on_disk = bulk_read.starts_with_any(chunk.data, self.beside)
             else:
-                self._python(self._chunk_rows(chunk))
-            advance(n_lines)
+                self._python(bulk_read.chunk_rows(self.layout, chunk))
+            advance(look.n_lines)
 
-    def _copy(self, statement: Any, chunk: _Chunk) -> bool:
+    def _copy(self, statement: Any, chunk: bulk_read.Chunk) -> bool:
         try:
             with _savepoint(self.cur, "chunk"):
                 self.cur.execute("SELECT setval('manifest_line', %s, false)", (chunk.first_line,))
@@ -250,32 +160,6 @@ class _Load:
             return True
         except psycopg.DataError:  # a short row, a word for a number, not UTF-8...
             return False
-
-    def _names_beside(self, data: bytes) -> bool:
-        """Whether a line starts with a name found beside the manifest, then '/' or ','."""
-        if len(self.beside) > 64:
-            return True
-        arr = np.frombuffer(data, np.uint8)
-        starts = np.flatnonzero(arr == 10) + 1
-        starts = np.concatenate([[0], starts])
-        for name in self.beside:
-            at = starts[starts + len(name) < len(arr)]
-            for k, byte in enumerate(name):
-                at = at[arr[at + k] == byte]
-            after = arr[at + len(name)]
-            if ((after == ord("/")) | (after == ord(","))).any():
-                return True
-        return False
-
-    def _chunk_rows(self, chunk: _Chunk) -> Iterator[Item | BadRow]:
-        try:
-            text = chunk.data.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            line = chunk.first_line + chunk.data.count(b"\n", 0, exc.start)
-            raise ConfigError(
-                f"{self.layout.manifest}:{line}: not UTF-8 text (save the manifest as UTF-8)"
-            ) from None
-        return manifest_rows(self.layout, io.StringIO(text, newline=""), chunk.first_line)
 
     def finish(self) -> None:
         cur, staging = self.cur, self.staging
@@ -293,7 +177,8 @@ class _Load:
             params,
         )
         staged -= cur.rowcount
-        self._python(self._reread(sorted(int(r[0]) for r in cur.fetchall())))
+        lines = sorted(int(r[0]) for r in cur.fetchall())
+        self._python(bulk_read.reread(self.layout, self.copied, lines))
         cur.execute("ANALYZE manifest_rows")  # so that the joins below get hash plans
         if self.maybe_on_disk:
             on_disk = list(self._on_disk())
@@ -340,24 +225,6 @@ class _Load:
         self.outcome.ingested += len(got.stored)
         self.outcome.present += len(got.present)
         self.outcome.duplicates += got.duplicates
-
-    def _reread(self, lines: list[int]) -> Iterator[Item | BadRow]:
-        """Rows of staged lines read again from the file (exact text, for exact messages)."""
-        starts = [c.first_line for c in self.copied]
-        by_chunk: dict[int, list[int]] = {}
-        for line in lines:
-            by_chunk.setdefault(bisect.bisect_right(starts, line) - 1, []).append(line)
-        header = self.layout.header
-        with open(self.layout.manifest, "rb") as handle:
-            for k, wanted in by_chunk.items():
-                span = self.copied[k]
-                handle.seek(span.offset)
-                text = handle.read(span.size).decode("utf-8").split("\n")
-                for line in wanted:
-                    fields = next(csv.reader([text[line - span.first_line].rstrip("\r")]))
-                    found = manifest_row(self.layout, dict(zip(header, fields, strict=True)), line)
-                    if found is not None:
-                        yield found
 
     def _on_disk(self) -> Iterator[Item]:
         """Staged rows whose photo exists: taken out, to be hashed like any other."""
