@@ -70,6 +70,7 @@ def test_rows_take_6_bytes_and_decode_within_their_steps(lund) -> None:  # type:
     again = row_codec.Rows(s2, r2, d2["xy_step"])
     picks = np.array([[0, 5], [len(table) - 1, -1]])
     assert np.array_equal(again[picks]["image_id"], shuffled["image_id"][picks])
+    assert np.array_equal(again["image_id"], shuffled["image_id"])
 
 
 def test_faiss_backend_finds_the_true_nearest_neighbour_and_localizes_lund(lund) -> None:  # type: ignore[no-untyped-def]

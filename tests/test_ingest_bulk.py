@@ -160,10 +160,13 @@ def test_a_large_load_rebuilds_the_indexes_and_leaves_the_schema_as_it_was(
 ) -> None:
     manifest = tmp_path / "positions.csv"
     write_positions(manifest, 6000, seed=3)
+    with open(manifest, "a") as handle:  # a row listed twice: the unique rebuild catches it
+        handle.write(manifest.read_text().splitlines()[1] + "\n")
     before = schema_of_images(engine)
     monkeypatch.setattr(bulk, "BULK_MIN_ROWS", 1000)
     first = bulk.register_manifest(engine, manifest, "c", max_pixels=1 << 27)
-    assert first.rebuilt_indexes and first.ingested == 6000 and first.failures == []
+    assert first.rebuilt_indexes and first.failures == []
+    assert (first.ingested, first.present) == (6000, 1)
     assert schema_of_images(engine) == before
     # A second collection, smaller than the table: inserted into the live indexes.
     small = tmp_path / "small.csv"

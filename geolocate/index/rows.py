@@ -69,6 +69,8 @@ class Rows:
         return int(self.stored.nbytes + self.runs.nbytes)
 
     def __getitem__(self, key: Any) -> np.ndarray:
+        if isinstance(key, str):  # a whole column, as a structured array reads it
+            return self[:][key]
         if isinstance(key, np.ndarray) and key.dtype.kind in "iu":
             at = np.where(key < 0, key + len(self), key)  # as numpy reads -1: the last row
         else:

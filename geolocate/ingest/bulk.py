@@ -319,7 +319,9 @@ class _Load:
         return self.cur.rowcount
 
     def _rebuilding_insert(self, params: dict[str, object]) -> int | None:
-        """Insert with images' indexes dropped and rebuilt; None when readers hold it."""
+        """Insert with images' indexes dropped and rebuilt; None when that cannot be: readers
+        hold images past LOCK_TIMEOUT, or this role may not alter the table (not its owner).
+        """
         cur = self.cur
         for attempt in (1, 2):
             try:
@@ -351,7 +353,7 @@ class _Load:
                     return inserted
             except errors.UniqueViolation:
                 continue
-            except (errors.LockNotAvailable, errors.DeadlockDetected):
+            except (errors.LockNotAvailable, errors.DeadlockDetected, errors.InsufficientPrivilege):
                 return None
         return None
 
