@@ -27,6 +27,9 @@ LOCK_TIMEOUT = "10s"  # a running job holds locks a DROP must wait for: say so, 
 
 MANAGED_FOLDERS = ("features", "indexes", "evaluations")  # of the data folder
 
+# Columns that copy what another table holds: dropping them loses nothing.
+DERIVED_COLUMNS = frozenset({("images", "srid")})  # its collection's SRID (0009)
+
 # Catalogue rows that name files under the data folder: (table, path column).
 FILE_COLUMNS = (
     ("cell_indexes", "path"),
@@ -164,7 +167,11 @@ def plan(engine: Engine, revision: str) -> Loss:
             rows = {t: n - left.get(t, 0) for t, n in counts.items() if n > left.get(t, 0)}
             columns: dict[str, tuple[int, tuple[str, ...]]] = {}
             for table in set(before) & set(after):
-                gone = tuple(sorted(before[table] - after[table]))
+                gone = tuple(
+                    sorted(
+                        c for c in before[table] - after[table] if (table, c) not in DERIVED_COLUMNS
+                    )
+                )
                 n = _informative(conn, table, gone) if gone and left[table] else 0
                 if n:
                     columns[table] = (n, gone)

@@ -165,7 +165,7 @@ def test_dkdt_with_one_leaf_is_the_single_index(lund_features, tmp_path) -> None
     merged = search_all({0: index}, query["desc"], visits, 4)
     nn, dist = index.search(query["desc"], 4, 200)
     assert (merged.db_key == nn).all() and np.allclose(merged.dist, dist)
-    assert (merged.rows == rows[nn]).all()
+    assert (merged.rows == index.rows[nn]).all()  # the index keeps keypoints in fixed point
 
 
 def test_search_partition_groups_features_by_budget(lund_features, tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -188,7 +188,7 @@ def test_a_loaded_index_refuses_to_be_pickled(lund_features, tmp_path) -> None: 
         with pytest.raises(IndexNotPortable, match="cannot leave the process that loaded it"):
             dumps(index)
         with pytest.raises(IndexNotPortable):
-            dumps(index._flann)
+            dumps(index._searcher._flann)  # type: ignore[attr-defined]
         with pytest.raises(IndexNotPortable):
             dumps({"inside": [index]})
 

@@ -1,5 +1,6 @@
 """The catalogue schema as SQL: constraints, triggers, views, and drift detection."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -63,6 +64,60 @@ def test_projected_point_is_derived_in_the_collection_srid(engine: Engine) -> No
             {"x": LUND[0], "y": LUND[1], "i": image},
         ).scalar_one()
         assert 110 < moved < 112
+
+
+def _consistent(conn) -> bool:  # type: ignore[no-untyped-def]
+    """Every image's geom is its WGS84 point in its collection's SRID."""
+    return bool(
+        conn.execute(
+            text(
+                "SELECT bool_and(ST_SRID(i.geom) = c.srid "
+                "AND ST_OrderingEquals(i.geom, ST_Transform(i.geom_wgs84, c.srid))) "
+                "FROM images i JOIN collections c ON c.id = i.collection_id"
+            )
+        ).scalar_one()
+    )
+
+
+def test_geom_equals_the_projected_wgs84_point_whoever_writes(engine: Engine) -> None:
+    with engine.begin() as conn:
+        lund = add_collection(conn, "lund", 32633)
+        west = add_collection(conn, "west", 32632)
+        image = add_image(conn, lund, "01.jpg", *LUND)
+        # A bulk writer gives the SRID itself (no trigger runs): the same geom results.
+        conn.execute(
+            text(
+                "INSERT INTO images (collection_id, srid, source_path, geom_wgs84) VALUES "
+                "(:c, 32633, 'bulk.jpg', ST_SetSRID(ST_MakePoint(:x, :y), 4326))"
+            ),
+            {"c": lund, "x": LUND[0], "y": LUND[1]},
+        )
+        assert _consistent(conn)
+        # The collection moves to another zone: its images' geom follows.
+        conn.execute(text("UPDATE collections SET srid = 3006 WHERE id = :c"), {"c": lund})
+        assert _consistent(conn)
+        # An image moved to another collection takes its SRID.
+        conn.execute(
+            text("UPDATE images SET collection_id = :w WHERE id = :i"), {"w": west, "i": image}
+        )
+        assert (
+            conn.execute(
+                text("SELECT ST_SRID(geom) FROM images WHERE id = :i"), {"i": image}
+            ).scalar_one()
+            == 32632
+        )
+        assert _consistent(conn)
+    # Nobody can write geom, nor an SRID other than the collection's.
+    with engine.begin() as conn, pytest.raises(Exception, match="generated column"):
+        conn.execute(text("UPDATE images SET geom = ST_SetSRID(ST_MakePoint(0, 0), 32633)"))
+    with engine.begin() as conn, pytest.raises(IntegrityError, match="fk_images_collection_id"):
+        conn.execute(
+            text(
+                "INSERT INTO images (collection_id, srid, source_path, geom_wgs84) VALUES "
+                "(:c, 32633, 'wrong.jpg', ST_SetSRID(ST_MakePoint(:x, :y), 4326))"
+            ),
+            {"c": west, "x": LUND[0], "y": LUND[1]},
+        )
 
 
 def test_utm_srid_picks_the_zone_and_hemisphere(engine: Engine) -> None:
@@ -160,7 +215,7 @@ def test_changed_sql_file_is_detected_and_reapplied(engine: Engine) -> None:
         conn.execute(
             text("UPDATE schema_sql_files SET sha256 = 'old' WHERE name = '110_images.sql'")
         )
-        conn.execute(text("DROP TRIGGER images_set_projected_point ON images"))
+        conn.execute(text("DROP TRIGGER images_set_srid ON images"))
     assert any("110_images.sql" in p for p in schema.check(engine))
     with pytest.raises(SchemaError, match="db upgrade"):
         schema.require_current(engine)
@@ -200,7 +255,8 @@ def test_downgrade_to_base_leaves_only_postgis(engine: Engine) -> None:
                 text(
                     "SELECT p.proname FROM pg_proc p JOIN pg_namespace n ON n.oid = p.pronamespace "
                     "WHERE n.nspname = 'public' AND p.proname IN "
-                    "('utm_srid', 'images_set_projected_point', 'collections_check_srid')"
+                    "('utm_srid', 'images_set_srid', 'images_set_projected_point', "
+                    "'collections_check_srid')"
                 )
             ).scalars()
         )
@@ -214,7 +270,7 @@ DRIFTS = {
     "view collection_stats": "DROP VIEW collection_stats",
     "view cell_stats": "DROP VIEW cell_stats",
     "function cells_for_prior": "DROP FUNCTION cells_for_prior(geometry, text, float8, int)",
-    "trigger images_set_projected_point": "DROP TRIGGER images_set_projected_point ON images",
+    "trigger images_set_srid": "DROP TRIGGER images_set_srid ON images",
     "function utm_srid": "CREATE OR REPLACE FUNCTION utm_srid(pt geometry) RETURNS integer "
     "LANGUAGE sql IMMUTABLE STRICT AS $$ SELECT 32633 $$",
 }
@@ -234,8 +290,8 @@ def test_check_finds_drift_in_sql_objects_and_upgrade_repairs_it(engine: Engine,
 
 def test_disabled_trigger_is_drift(engine: Engine) -> None:
     with engine.begin() as conn:
-        conn.execute(text("ALTER TABLE images DISABLE TRIGGER images_set_projected_point"))
-    assert any("images_set_projected_point differs" in p for p in schema.check(engine))
+        conn.execute(text("ALTER TABLE images DISABLE TRIGGER images_set_srid"))
+    assert any("images_set_srid differs" in p for p in schema.check(engine))
 
 
 def test_db_check_exits_1_on_drift_and_the_embedded_catalogue_repairs_itself(
@@ -254,38 +310,30 @@ def test_db_check_exits_1_on_drift_and_the_embedded_catalogue_repairs_itself(
     import psycopg
 
     with psycopg.connect(url, autocommit=True) as conn:
-        conn.execute("DROP TRIGGER images_set_projected_point ON images")
+        conn.execute("DROP TRIGGER images_set_srid ON images")
     check = run("db", "check")
     assert check.exit_code == 1
-    assert "trigger images_set_projected_point is missing" in " ".join(check.output.split())
+    assert "trigger images_set_srid is missing" in " ".join(check.output.split())
     assert run("db", "status").exit_code == 0  # opening the catalogue re-applies db/
     assert run("db", "check").exit_code == 0
 
 
-def test_stages_refuse_images_without_projected_point(
-    engine: Engine, db_url: URL, tmp_path: Path
-) -> None:
-    """The probe: with the trigger gone, cells build covered 15 of 29 images silently."""
+def test_no_image_can_lack_its_projected_point(engine: Engine, db_url: URL, tmp_path: Path) -> None:
+    """The probe: with the point-deriving trigger gone, cells build covered 15 of 29 images
+    silently. geom is now generated from geom_wgs84 and the SRID (a column kept equal to
+    the collection's by a foreign key): a writer that bypasses the trigger filling the SRID
+    is refused, and every stored image has its point."""
     from flow import cli
 
     with engine.begin() as conn:
         col = add_collection(conn, "c", 32633)
         for i in range(3):
             add_image(conn, col, f"{i}.jpg", LUND[0] + i * 0.001, LUND[1])
-        conn.execute(text("ALTER TABLE images DISABLE TRIGGER images_set_projected_point"))
+    with pytest.raises(IntegrityError), engine.begin() as conn:
+        conn.execute(text("ALTER TABLE images DISABLE TRIGGER images_set_srid"))
         add_image(conn, col, "late.jpg", *LUND)
-        conn.execute(text("ALTER TABLE images ENABLE TRIGGER images_set_projected_point"))
-    for args in (
-        ("cells", "build", "-c", "c", "--n-max", "2"),
-        ("cells", "build", "-c", "c", "--scheme", "fixed", "--radius", "500"),
-        ("index", "build", "-c", "c"),
-    ):
-        result = cli(db_url, tmp_path, *args)
-        assert result.exit_code == 1, (args, result.output)
-        message = " ".join(result.output.split())
-        assert "1 images of collection 'c' have no projected point" in message, args
-        assert "geolocate db upgrade" in message
-    schema.upgrade(engine)  # re-applies db/110_images.sql, which derives the point
     with engine.connect() as conn:
         assert conn.execute(text("SELECT count(*) FROM images WHERE geom IS NULL")).scalar() == 0
-    assert cli(db_url, tmp_path, "cells", "build", "-c", "c", "--n-max", "2").exit_code == 0
+    built = cli(db_url, tmp_path, "cells", "build", "-c", "c", "--n-max", "2", "--json")
+    assert built.exit_code == 0, built.output
+    assert json.loads(built.stdout)["n_images"] == 3

@@ -23,7 +23,7 @@ from typing import Any
 import psycopg
 from sqlalchemy import Engine
 
-from geolocate.catalogue.collections import USABLE, require_projected_points
+from geolocate.catalogue.collections import USABLE
 from geolocate.catalogue.sql import DB, driver
 from geolocate.cells.geometry import covered_radius
 
@@ -229,7 +229,6 @@ def scratch(engine: Engine, collection_id: int, *, staged: bool) -> Iterator[Scr
         raw = driver(conn)
         raw.autocommit = True
         try:
-            require_projected_points(raw, collection_id)  # never leave such images out
             raw.execute(
                 f"CREATE UNLOGGED TABLE {made.results} "
                 "(id integer PRIMARY KEY, n integer, f bigint, ids integer[])"

@@ -7,6 +7,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate.catalogue import cellsets, collections
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
 from geolocate.cli.options import Collection, Scheduler
@@ -15,8 +16,9 @@ from geolocate.cli.progress import Reporter
 from geolocate.distributed.executor import executor_for
 from geolocate.distributed.partitions import PartitionSpec
 from geolocate.errors import ConfigError
-from geolocate.index.build import IndexOptions, build_indexes
+from geolocate.index.build import IndexOptions, build_indexes, set_params
 from geolocate.index.flann import IndexParams
+from geolocate.index.folder import Params, params_for
 from geolocate.parallel import workers_or_all
 from geolocate.workspace import Workspace
 
@@ -36,7 +38,21 @@ def build(
     cells: Annotated[
         str, typer.Option("--cells", help="stale (default), all, or cell ids: 3,7,12")
     ] = "stale",
-    trees: Annotated[int, typer.Option("--trees", help="Randomized kd-trees per cell.", min=1)] = 4,
+    backend: Annotated[
+        str | None,
+        typer.Option(
+            "--backend",
+            help="flann (kd-trees, the default) or faiss-ivfsq8 (compact: ~150 B/feature). "
+            "Default: what the collection's indexes use.",
+        ),
+    ] = None,
+    trees: Annotated[
+        int | None, typer.Option("--trees", help="flann: randomized kd-trees per cell (4).", min=1)
+    ] = None,
+    nprobe: Annotated[
+        int | None,
+        typer.Option("--nprobe", help="faiss-ivfsq8: inverted lists probed (24).", min=1),
+    ] = None,
     workers: Annotated[
         int, typer.Option("--workers", "-j", help="Cells built at once (0: all cores).", min=0)
     ] = 1,
@@ -62,17 +78,19 @@ def build(
     ] = False,
     scheduler: Scheduler = None,
 ) -> None:
-    """Build the FLANN index of every cell whose index is missing, stale or damaged.
+    """Build the index of every cell whose index is missing, stale or damaged.
 
-    An index is stale when its cell's members or the parameters changed; a damaged one
-    (checked against its manifest) is rebuilt, never used. A build killed midway leaves the
-    previous index in service. Each cell's workers hold its descriptors in memory.
+    An index is stale when its cell's members, the backend or the parameters changed; a
+    damaged one (checked against its manifest) is rebuilt, never used. A build killed
+    midway leaves the previous index in service. Each cell's workers hold its descriptors
+    in memory. Without --backend a collection keeps the backend its indexes use (FLANN
+    for a new one).
 
     --placement ikdt|dkdt builds a partition set instead (the kd-tree paper): the images
     split into M partitions by image id mod M (ikdt), or by the leaves of a top tree (dkdt),
     one FLANN forest per partition. --scheduler runs the builds on Dask.
 
-    Example: geolocate index build --collection lund --workers 2
+    Example: geolocate index build --collection lund --workers 2 --backend faiss-ivfsq8
 
     Example: geolocate index build -c lund --placement dkdt --leaves 8 --scheduler local:2
     """
@@ -82,7 +100,9 @@ def build(
         raise ConfigError(f"--placement {placement!r}: expected cells, ikdt or dkdt")
     n_workers = workers_or_all(workers)
     if placement != "cells":
-        spec = PartitionSpec(placement, leaves, cell_set, skip, split, seed, IndexParams(trees))
+        spec = PartitionSpec(
+            placement, leaves, cell_set, skip, split, seed, IndexParams(trees or 4)
+        )
         build_partitions(settings, ws, spec, scheduler, n_workers, fresh, as_json, quiet)
         return
     which: str | tuple[int, ...]
@@ -95,7 +115,8 @@ def build(
             raise ConfigError(
                 f"--cells {cells!r}: expected stale, all, or ids like 3,7,12"
             ) from None
-    options = IndexOptions(which=which, params=IndexParams(trees=trees), workers=n_workers)
+    params = _index_params(ws, backend, trees, nprobe)
+    options = IndexOptions(which=which, params=params, workers=n_workers)
     _site, opened = executor_for(settings, scheduler, n_workers, ws.url, need_db=True)
     with opened as executor, Reporter(quiet=quiet or as_json) as progress:
         results = build_indexes(ws, options, progress, executor=executor)
@@ -109,3 +130,24 @@ def build(
     for r in results:
         table.add_row(str(r.cell_id), r.status, r.reason, str(r.n_features), f"{r.seconds:.1f}")
     out.print(table if results else f"all indexes of {collection!r} are up to date")
+
+
+def _index_params(
+    ws: Workspace, backend: str | None, trees: int | None, nprobe: int | None
+) -> Params | None:
+    """The --backend's parameters; without one, the collection's own (None), or theirs
+    with --trees/--nprobe changed."""
+    if backend is not None:
+        params_for(backend)  # an unknown name fails first, and alone
+    elif trees is None and nprobe is None:
+        return None  # the index stage keeps what the set's indexes use
+    else:
+        with ws.engine.connect() as conn:
+            cell_set = cellsets.get(conn, collections.require(conn, ws.collection))
+            kept = set_params(conn, cell_set.id)
+        backend = "faiss-ivfsq8" if kept is not None and kept.backend == "faiss-ivfsq8" else "flann"
+    if trees is not None and backend != "flann":
+        raise ConfigError(f"--trees is for --backend flann, not {backend}")
+    if nprobe is not None and backend != "faiss-ivfsq8":
+        raise ConfigError(f"--nprobe is for --backend faiss-ivfsq8, not {backend}")
+    return params_for(backend, trees=trees, nprobe=nprobe)

@@ -15,8 +15,7 @@ from geolocate.catalogue.sql import DB, one, scalar
 from geolocate.cells import DynamicOptions, FixedOptions, build_dynamic, build_fixed
 from geolocate.errors import ConfigError
 from geolocate.evaluate.fixed_match import MEMORY_TOLERANCE, choose_fixed, load_positions
-from geolocate.index.build import IndexOptions, build_indexes
-from geolocate.index.flann import IndexParams
+from geolocate.index.build import IndexOptions, build_indexes, resolved_params
 from geolocate.progress import Progress, note, silent
 from geolocate.workspace import Workspace
 
@@ -79,18 +78,6 @@ def find_baseline(conn: DB, collection_id: int, key: dict[str, Any]) -> int | No
     return None if found is None else int(found)
 
 
-def index_params_of(conn: DB, set_id: int) -> IndexParams:
-    """The index parameters most of a set's cells were built with (default: IndexParams())."""
-    params = scalar(
-        conn,
-        "SELECT x.params FROM cell_set_cells sc JOIN cell_indexes x ON x.cell_id = sc.cell_id "
-        "WHERE sc.set_id = %(s)s GROUP BY x.params ORDER BY count(*) DESC, x.params::text "
-        "LIMIT 1",
-        {"s": set_id},
-    )
-    return IndexParams() if params is None else IndexParams.from_dict(dict(params))
-
-
 def prepare_sets(
     ws: Workspace, schemes: list[str], *, workers: int = 2, progress: Progress = silent
 ) -> tuple[list[SchemeSet], list[str]]:
@@ -102,7 +89,7 @@ def prepare_sets(
         dyn_id = dyn_set.id
         pos = load_positions(conn, col.id)
         dyn = set_stats(conn, dyn_id, pos.n_features)
-        params = index_params_of(conn, dyn_id)
+        params = resolved_params(conn, dyn_id, None)
     if dyn["set_scheme"] != "dynamic":
         raise ConfigError(
             f"the current cell set of '{col.name}' is {dyn['set_scheme']}, not dynamic: "

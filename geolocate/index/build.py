@@ -12,26 +12,27 @@ import json
 import shutil
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from sqlalchemy import Connection, Engine, text
 
 from geolocate.catalogue import cellsets, collections, locks
-from geolocate.catalogue.collections import require_projected_points
 from geolocate.catalogue.locks import Lock
+from geolocate.catalogue.sql import scalar
 from geolocate.database import make_engine, parse_url
 from geolocate.errors import InvalidOption, NotReady
-from geolocate.index.flann import (
-    BACKEND,
+from geolocate.index.flann import IndexParams
+from geolocate.index.folder import (
     CorruptIndex,
-    IndexParams,
     LoadedIndex,
     Manifest,
+    Params,
     build,
+    params_from_dict,
 )
-from geolocate.index.flann import verify as verify_files
+from geolocate.index.folder import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool, exit_if_orphaned, workers_or_all
 from geolocate.progress import Event, Progress, silent
@@ -46,7 +47,7 @@ class IndexOptions:
     """Which cells to (re)build, and how."""
 
     which: str | tuple[int, ...] = "stale"  # 'stale', 'all', or cell ids
-    params: IndexParams = field(default_factory=IndexParams)
+    params: Params | None = None  # None: what the set's indexes use (else FLANN's defaults)
     workers: int = 1  # cells built at once (0: all cores)
     cell_set_id: int | None = None  # None: the current set
     verify: bool = True  # also check indexes that look in order against their manifest
@@ -95,11 +96,15 @@ def index_rows(conn: Connection, cell_ids: list[int]) -> dict[int, IndexRow]:
 
 
 def stale_reason(
-    conn: Connection, data_dir: Path, cell_id: int, row: IndexRow | None, params: IndexParams
+    conn: Connection, data_dir: Path, cell_id: int, row: IndexRow | None, params: Params
 ) -> str | None:
     """Why the cell's index must be (re)built, or None when it is in order (cheap checks)."""
     if row is None:
         return "no index yet"
+    if row.manifest.backend != params.backend:
+        return f"backend changed ({row.manifest.backend} -> {params.backend})"
+    if row.params.get("layout") != params.as_dict()["layout"]:
+        return "built by an older version (index layout changed)"
     if row.params != params.as_dict():
         return "parameters changed"
     if not (data_dir / row.path).is_dir():
@@ -116,12 +121,12 @@ def plan(ws: Workspace, options: IndexOptions) -> list[tuple[int, str]]:
     set). With ``verify``, an index that looks in order is also checked against its
     manifest (sizes and sha256): a damaged one is rebuilt.
     """
-    which, params = options.which, options.params
+    which = options.which
     with ws.engine.connect() as conn:
         col = collections.require(conn, ws.collection)
-        require_projected_points(conn, col.id)
         cell_set = cellsets.get(conn, col, options.cell_set_id)
         cells = cellsets.cells(conn, cell_set.id)
+        params = resolved_params(conn, cell_set.id, options.params)
         if not cells:
             raise NotReady(f"cell set {cell_set.id} of {col.name!r} has no cells")
         known = {cell for cell, _ in cells}
@@ -166,18 +171,21 @@ def build_indexes(
     """The index stage: (re)build what :func:`plan` finds, ``options.workers`` at a time
     in local processes, or on ``executor`` (a Dask cluster) when given."""
     todo = plan(ws, options)
-    col = ws.require()
+    with ws.engine.connect() as conn:
+        col = collections.require(conn, ws.collection)
+        cell_set = cellsets.get(conn, col, options.cell_set_id)
+        params = resolved_params(conn, cell_set.id, options.params)
     progress(Event("building indexes", total=len(todo)))
     results = []
     workers = workers_or_all(options.workers)
-    for result in build_many(ws, col.id, todo, options.params, workers, executor):
+    for result in build_many(ws, col.id, todo, params, workers, executor):
         results.append(result)
         progress(Event("building indexes", advance=1))
     return results
 
 
 def build_cell(
-    url: str, data_dir: Path, collection_id: int, cell_id: int, reason: str, params: IndexParams
+    url: str, data_dir: Path, collection_id: int, cell_id: int, reason: str, params: Params
 ) -> BuildResult:
     """Build one cell's index and put it in service (runs in a worker process)."""
     started = time.perf_counter()
@@ -203,7 +211,7 @@ def _build_locked(
     collection_id: int,
     cell_id: int,
     reason: str,
-    params: IndexParams,
+    params: Params,
     started: float,
 ) -> BuildResult:
     with engine.connect() as conn:
@@ -231,7 +239,7 @@ def _build_locked(
             ),
             {
                 "c": cell_id,
-                "b": BACKEND,
+                "b": params.backend,
                 "p": json.dumps(params.as_dict()),
                 "path": rel,
                 "m": manifest.to_json(),
@@ -248,7 +256,7 @@ def build_many(
     ws: Workspace,
     collection_id: int,
     todo: list[tuple[int, str]],
-    params: IndexParams,
+    params: Params,
     workers: int,
     executor: "Executor | None" = None,
 ) -> Iterator[BuildResult]:
@@ -269,10 +277,29 @@ def build_many(
 
 
 def _build_task(
-    task: tuple[int, str], url: str, data_dir: Path, collection_id: int, params: IndexParams
+    task: tuple[int, str], url: str, data_dir: Path, collection_id: int, params: Params
 ) -> BuildResult:
     cell_id, reason = task
     return build_cell(url, data_dir, collection_id, cell_id, reason, params)
+
+
+def set_params(conn: Connection, set_id: int) -> Params | None:
+    """The parameters most of a cell set's indexes were built with (None: no index yet):
+    what an index build keeps when told no backend or trees — a collection stays on its
+    backend."""
+    params = scalar(
+        conn,
+        "SELECT x.params FROM cell_set_cells sc JOIN cell_indexes x ON x.cell_id = sc.cell_id "
+        "WHERE sc.set_id = %(s)s GROUP BY x.params ORDER BY count(*) DESC, x.params::text "
+        "LIMIT 1",
+        {"s": set_id},
+    )
+    return None if params is None else params_from_dict(dict(params))
+
+
+def resolved_params(conn: Connection, set_id: int, given: Params | None) -> Params:
+    """``given``, else the set's own (:func:`set_params`), else FLANN's defaults."""
+    return given or set_params(conn, set_id) or IndexParams()
 
 
 def load(engine: Engine, data_dir: Path, cell_id: int) -> LoadedIndex:

@@ -27,8 +27,8 @@ from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
 from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
-from geolocate.ingest import catalogue
-from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, scan
+from geolocate.ingest import bulk, catalogue
+from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, check_sources, scan
 from geolocate.ingest.worker import (
     Extracted,
     ExtractOptions,
@@ -46,7 +46,7 @@ R = TypeVar("R")
 
 EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
 EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
-POSITIONS_CHUNK = 100_000  # manifest rows per staging COPY and transaction
+POSITIONS_CHUNK = 100_000  # rows per staging COPY and transaction (positions of folders)
 
 
 @dataclass(frozen=True)
@@ -100,9 +100,38 @@ class IngestSummary:
 def ingest(
     ws: Workspace, sources: list[Path], options: IngestOptions, progress: Progress = silent
 ) -> IngestSummary:
-    """Ingest photos from folders and manifests into the workspace's collection."""
-    entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
-    return _run(ws, entries, count_entries(sources), options, progress)
+    """Ingest photos from folders and manifests into the workspace's collection.
+
+    Positions only, a manifest is registered in bulk (ingest.bulk); folders and photos go
+    through the per-photo pipeline.
+    """
+    if not options.positions_only:
+        entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
+        return _run(ws, entries, count_entries(sources), options, progress)
+    check_sources(sources)
+    manifests = [s for s in sources if s.is_file() and s.suffix.lower() == ".csv"]
+    others = [s for s in sources if s not in manifests]
+    summary = IngestSummary(ws.collection)
+    if others:
+        entries = scan(others, allow_outside=options.allow_outside, role=options.role)
+        summary = _run(ws, entries, count_entries(others), options, progress)
+    for manifest in manifests:
+        progress(Event("registering", total=count_entries([manifest])))
+        got = bulk.register_manifest(
+            ws.engine,
+            manifest,
+            ws.collection,
+            srid=options.srid,
+            allow_outside=options.allow_outside,
+            role=options.role,
+            max_pixels=options.max_pixels,
+            advance=lambda n: progress(Event("registering", advance=n)),
+        )
+        summary.ingested += got.ingested
+        summary.present += got.present
+        summary.duplicates += got.duplicates
+        summary.failures += got.failures
+    return summary
 
 
 def extract_pending(

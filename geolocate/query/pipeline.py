@@ -20,7 +20,8 @@ from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index import build as index_build
 from geolocate.index.cache import IndexCache
-from geolocate.index.flann import CorruptIndex, IndexParams, LoadedIndex
+from geolocate.index.flann import IndexParams
+from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
 from geolocate.parallel import workers_or_all
 from geolocate.query.match import CellStats, CellVotes, ImageMatch, MatchParams, search_cell, verify
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
@@ -269,7 +270,7 @@ class Localizer:
                 notes.append(f"cell {cell_id}: {exc}; rebuilt")
                 with self.engine.connect() as conn:
                     row = index_build.index_rows(conn, [cell_id]).get(cell_id)
-                params = IndexParams.from_dict(row.params) if row else IndexParams()
+                params: Params = params_from_dict(row.params) if row else IndexParams()
                 index_build.build_cell(
                     self.ws.url, self.data_dir, self.collection.id, cell_id, "damaged", params
                 )

@@ -1,8 +1,8 @@
-"""schema objects: fingerprints of what each db/*.sql file made; images missing their point
+"""schema objects: fingerprints of what each db/*.sql file made
 
 Revision ID: 0010
 Revises: 0005
-Create Date: 2026-12-20
+Create Date: 2026-12-15
 """
 
 from collections.abc import Sequence
@@ -31,17 +31,7 @@ def upgrade() -> None:
             "the file was applied",
         ),
     )
-    # Images whose projected point the trigger did not fill (it was dropped): every stage
-    # refuses them, and this partial index, empty in a healthy catalogue, makes that
-    # check an index lookup instead of a scan of the collection.
-    op.create_index(
-        "ix_images_geom_missing",
-        "images",
-        ["collection_id"],
-        postgresql_where=sa.text("geom IS NULL"),
-    )
 
 
 def downgrade() -> None:
-    op.drop_index("ix_images_geom_missing", table_name="images")
     op.drop_column("schema_sql_files", "objects")
