@@ -25,6 +25,7 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
     func,
+    text,
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -121,13 +122,32 @@ class FeatureShard(Base):
 
 
 class IngestFailure(Base):
-    """A file that could not be ingested, with the reason; cleared when it later succeeds."""
+    """A file that could not be ingested, with the reason; cleared when it later succeeds.
+
+    Failures of a collection that does not exist yet (every photo of its first ingest
+    failed) carry its name instead of its id until an ingest creates it.
+    """
 
     __tablename__ = "ingest_failures"
-    __table_args__ = (UniqueConstraint("collection_id", "path"),)
+    __table_args__ = (
+        UniqueConstraint("collection_id", "path"),
+        CheckConstraint("(collection_id IS NULL) <> (collection_name IS NULL)", name="owner"),
+        Index(
+            "uq_ingest_failures_collection_name_path",
+            "collection_name",
+            "path",
+            unique=True,
+            postgresql_where=text("collection_id IS NULL"),
+        ),
+    )
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
-    collection_id: Mapped[int] = mapped_column(ForeignKey("collections.id", ondelete="CASCADE"))
+    collection_id: Mapped[int | None] = mapped_column(
+        ForeignKey("collections.id", ondelete="CASCADE")
+    )
+    collection_name: Mapped[str | None] = mapped_column(
+        Text, comment="the collection asked for, while it does not exist (collection_id NULL)"
+    )
     path: Mapped[str] = mapped_column(Text)
     reason: Mapped[str] = mapped_column(String(32), comment="short code, e.g. truncated, no-gps")
     detail: Mapped[str] = mapped_column(Text)

@@ -252,6 +252,24 @@ def record_failures(
     )
 
 
+def record_failures_by_name(
+    conn: Connection, name: str, failures: Sequence[tuple[str, RejectedItem]]
+) -> None:
+    """Failures of a collection that does not exist yet: kept under its name until an
+    ingest creates it (``collections.get_or_create`` attaches them)."""
+    if not failures:
+        return
+    conn.execute(
+        text(
+            "INSERT INTO ingest_failures (collection_name, path, reason, detail) "
+            "VALUES (:n, :p, :r, :d) "
+            "ON CONFLICT (collection_name, path) WHERE collection_id IS NULL DO UPDATE "
+            "SET reason = EXCLUDED.reason, detail = EXCLUDED.detail, failed_at = now()"
+        ),
+        [{"n": name, "p": p, "r": e.reason, "d": str(e)} for p, e in failures],
+    )
+
+
 def clear_failures(conn: Connection, collection_id: int, paths: Sequence[str]) -> None:
     conn.execute(
         text("DELETE FROM ingest_failures WHERE collection_id = :c AND path = ANY(:p)"),
@@ -259,13 +277,17 @@ def clear_failures(conn: Connection, collection_id: int, paths: Sequence[str]) -
     )
 
 
-def failure_report(conn: Connection, collection_id: int) -> list[dict[str, Any]]:
+def failure_report(
+    conn: Connection, collection_id: int | None, name: str | None = None
+) -> list[dict[str, Any]]:
+    """The stored failures of a collection (by id), or of one not created yet (by name)."""
     rows = conn.execute(
         text(
             "SELECT path, reason, detail, failed_at FROM ingest_failures "
-            "WHERE collection_id = :c ORDER BY reason, path"
+            "WHERE (collection_id = :c OR (collection_id IS NULL AND collection_name = :n)) "
+            "ORDER BY reason, path"
         ),
-        {"c": collection_id},
+        {"c": collection_id, "n": name},
     )
     return [
         {

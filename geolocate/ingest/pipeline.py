@@ -28,7 +28,7 @@ from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
 from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
 from geolocate.ingest import catalogue
-from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, scan
+from geolocate.ingest.sources import IMAGE_SUFFIXES, BadRow, Item, Tally, count_rows, scan
 from geolocate.ingest.worker import (
     Extracted,
     ExtractOptions,
@@ -59,7 +59,8 @@ class IngestOptions:
     max_pixels: int = DEFAULT_MAX_PIXELS
     batch_size: int = 64
     allow_outside: bool = False
-    role: str | None = None  # manifests: only rows whose role column has this value
+    # Manifests with a role column: only the rows of this role; None: db; "all": every row.
+    role: str | None = None
     retry_failed: bool = True  # photos whose failure is stored are tried again
 
 
@@ -72,6 +73,12 @@ class IngestSummary:
     failures: list[tuple[str, RejectedItem]] = field(default_factory=list)
     features: int = 0
     failed_before: int = 0  # photos skipped because they failed before (retry_failed off)
+    role: str | None = None  # the manifest role taken (None: no manifest was filtered)
+    skipped_by_role: dict[str, int] = field(default_factory=dict)  # rows of other roles
+
+    @property
+    def skipped_rows(self) -> int:
+        return sum(self.skipped_by_role.values())
 
     @property
     def failed_by_reason(self) -> dict[str, int]:
@@ -94,15 +101,33 @@ class IngestSummary:
             ],
             "features": self.features,
             "failed_before": self.failed_before,
+            "role": self.role,
+            "skipped_rows": self.skipped_rows,
+            "skipped_by_role": self.skipped_by_role,
         }
+
+    def __repr__(self) -> str:
+        failed = f", {len(self.failures)} failed" if self.failures else ""
+        skipped = f", {self.skipped_rows} rows of other roles skipped" if self.skipped_rows else ""
+        return (
+            f"IngestSummary({self.collection!r}: {self.ingested} ingested, {self.present} "
+            f"already present{failed}{skipped}, {self.features:,} features)"
+        )
 
 
 def ingest(
     ws: Workspace, sources: list[Path], options: IngestOptions, progress: Progress = silent
 ) -> IngestSummary:
-    """Ingest photos from folders and manifests into the workspace's collection."""
-    entries = scan(sources, allow_outside=options.allow_outside, role=options.role)
-    return _run(ws, entries, count_entries(sources), options, progress)
+    """Ingest photos from folders and manifests into the workspace's collection.
+
+    A manifest with a role column gives its ``options.role`` rows (default ``db``); the
+    summary counts the rows left out by role.
+    """
+    tally = Tally()
+    entries = scan(sources, allow_outside=options.allow_outside, role=options.role, tally=tally)
+    summary = _run(ws, entries, count_entries(sources, options.role), options, progress)
+    summary.role, summary.skipped_by_role = tally.role, dict(sorted(tally.skipped.items()))
+    return summary
 
 
 def extract_pending(
@@ -245,8 +270,10 @@ def _store_failures(
         return
     with engine.begin() as conn:
         found = col or collections.find(conn, name)
-        if found is not None:  # a collection whose every photo failed is never created
+        if found is not None:
             catalogue.record_failures(conn, found.id, failures)
+        else:  # every photo so far failed: no position to create the collection from
+            catalogue.record_failures_by_name(conn, name, failures)
 
 
 def _chunks(entries: Iterable[T], size: int) -> Iterator[list[T]]:
@@ -260,8 +287,9 @@ def _chunks(entries: Iterable[T], size: int) -> Iterator[list[T]]:
         yield chunk
 
 
-def count_entries(sources: list[Path]) -> int:
-    """How many photos or manifest rows the sources hold (for the progress bar's ETA)."""
+def count_entries(sources: list[Path], role: str | None = None) -> int:
+    """How many photos or manifest rows the sources give (for the progress bar's total):
+    of a manifest with a role column, only the rows of ``role`` (see ``scan``)."""
     total = 0
     for source in sources:
         if source.is_dir():
@@ -272,12 +300,7 @@ def count_entries(sources: list[Path]) -> int:
                 if Path(name).suffix.lower() in IMAGE_SUFFIXES
             )
         elif source.is_file() and source.suffix.lower() == ".csv":
-            with open(source, "rb") as handle:
-                total += max(
-                    0,
-                    sum(block.count(b"\n") for block in iter(lambda: handle.read(1 << 20), b""))
-                    - 1,
-                )
+            total += count_rows(source, role)
         else:
             total += 1
     return total

@@ -1,16 +1,22 @@
 """What to ingest: photos found in folders, or rows of a manifest CSV.
 
-A manifest is ``path,lat,lon[,heading,alt_m,...]`` with a header; paths are relative to the
-manifest's folder. A path that leads outside that folder (``..``, absolute) is refused
-unless ``allow_outside`` is set, so a manifest from elsewhere cannot make the tool read
-arbitrary files.
+A manifest is ``path,lat,lon[,heading,alt_m,role,...]`` with a header; paths are relative to
+the manifest's folder. A manifest with a ``role`` column (``db`` or ``query``, as
+``geolocate synth city`` and the shared sets write them) gives only its ``db`` rows unless
+another role (or ``all``) is asked for: the query photos must not be in the database they
+are tested against. The rows left out are counted by role (:class:`Tally`).
+
+A path that leads outside the manifest's folder (``..``, absolute) is refused unless
+``allow_outside`` is set, so a manifest from elsewhere cannot make the tool read arbitrary
+files.
 """
 
 import csv
 import math
 import os
+from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from geolocate.errors import ConfigError, InvalidOption, RejectedItem
@@ -18,6 +24,8 @@ from geolocate.ingest.exif import check_position
 
 IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"})
 REQUIRED_COLUMNS = ("path", "lat", "lon")
+ALL_ROLES = "all"  # every row, whatever its role
+DEFAULT_ROLE = "db"  # a manifest with a role column gives these rows unless told otherwise
 
 
 @dataclass(frozen=True)
@@ -39,19 +47,53 @@ class BadRow:
     error: RejectedItem
 
 
+@dataclass
+class Tally:
+    """The manifest rows a scan left out because of their role."""
+
+    role: str | None = None  # the role taken, None when no manifest was filtered
+    skipped: Counter[str] = field(default_factory=Counter)  # role value -> rows left out
+
+    @property
+    def n_skipped(self) -> int:
+        return sum(self.skipped.values())
+
+
+def wanted_role(role: str | None, has_role_column: bool, manifest: Path) -> str | None:
+    """The role whose rows a manifest gives (None: every row).
+
+    ``role`` None means the default: ``db`` rows when the manifest has a role column.
+    """
+    if role is None:
+        return DEFAULT_ROLE if has_role_column else None
+    if role == ALL_ROLES:
+        return None
+    if not has_role_column:
+        raise InvalidOption(
+            "role", role, f"is given but {manifest} has no role column (leave it out, or all)"
+        )
+    return role
+
+
 def scan(
-    sources: list[Path], *, allow_outside: bool = False, role: str | None = None
+    sources: list[Path],
+    *,
+    allow_outside: bool = False,
+    role: str | None = None,
+    tally: Tally | None = None,
 ) -> Iterator[Item | BadRow]:
-    """Items of every source, streamed in a deterministic order.
+    """Items of every source, streamed in a deterministic order; the manifest rows left
+    out for their role are counted in ``tally``.
 
     A path listed twice is not filtered here (that would hold every path in memory); the
     catalogue's uniqueness makes the second one "already present".
     """
+    tally = tally if tally is not None else Tally()
     for source in sources:
         if source.is_dir():
             yield from _folder(source)
         elif source.is_file() and source.suffix.lower() == ".csv":
-            yield from _manifest(source, allow_outside, role)
+            yield from _manifest(source, allow_outside, role, tally)
         elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
             yield Item(path=str(source.resolve()))
         else:
@@ -86,7 +128,33 @@ def manifest_number(row: dict[str, str], column: str, line: int, manifest: Path)
     return value
 
 
-def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator[Item | BadRow]:
+def manifest_header(manifest: Path) -> list[str]:
+    """The stripped column names of a manifest's header."""
+    with open(manifest, newline="", encoding="utf-8-sig") as handle:
+        return [c.strip() for c in next(csv.reader(handle), [])]
+
+
+def count_rows(manifest: Path, role: str | None) -> int:
+    """Rows of a manifest that :func:`scan` gives for ``role`` (for a progress total).
+
+    Without a role filter the lines are counted in blocks (millions of rows: a second);
+    with one the role column is parsed.
+    """
+    header = manifest_header(manifest)
+    wanted = wanted_role(role, "role" in header, manifest)
+    if wanted is None:
+        with open(manifest, "rb") as handle:
+            lines = sum(block.count(b"\n") for block in iter(lambda: handle.read(1 << 20), b""))
+        return max(0, lines - 1)
+    with open(manifest, newline="", encoding="utf-8-sig") as handle:
+        reader = csv.DictReader(handle)
+        reader.fieldnames = [c.strip() for c in reader.fieldnames or []]
+        return sum(1 for row in reader if (row.get("role") or "").strip() == wanted)
+
+
+def _manifest(
+    manifest: Path, allow_outside: bool, role: str | None, tally: Tally
+) -> Iterator[Item | BadRow]:
     base = str(manifest.parent.resolve())
     base_prefix = base.rstrip(os.sep) + os.sep
     with open(manifest, newline="", encoding="utf-8-sig") as handle:
@@ -98,12 +166,14 @@ def _manifest(manifest: Path, allow_outside: bool, role: str | None) -> Iterator
                 f"{manifest}: header lacks column(s) {', '.join(missing)}: "
                 "expected path,lat,lon[,heading,alt_m]"
             )
-        if role is not None and "role" not in header:
-            raise InvalidOption("role", role, f"is given but {manifest} has no role column")
+        wanted = wanted_role(role, "role" in header, manifest)
+        if wanted is not None:
+            tally.role = wanted
         reader.fieldnames = header
         for row in reader:
             line = reader.line_num
-            if role is not None and (row.get("role") or "").strip() != role:
+            if wanted is not None and (found := (row.get("role") or "").strip()) != wanted:
+                tally.skipped[found or "(empty)"] += 1
                 continue
             name = (row.get("path") or "").strip()
             try:
