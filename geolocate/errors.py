@@ -119,3 +119,9 @@ class NotReady(GeolocateError):
 
 class CellSetMissing(NotReady):
     """An operation needs cells, but the collection has no cell set yet."""
+
+
+class CollectionBusy(GeolocateError):
+    """Another job (an ingest, a cell build, an index build) holds the collection's lock."""
+
+    exit_code = 3

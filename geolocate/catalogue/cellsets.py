@@ -128,3 +128,20 @@ def members(conn: DB, cell_id: int) -> list[int]:
     """The image ids of a cell, ascending."""
     row = one(conn, "SELECT image_ids FROM cell_member_lists WHERE cell_id = %(c)s", {"c": cell_id})
     return sorted(row.image_ids or []) if row else []
+
+
+def nearest(
+    conn: DB, set_id: int, prior_geojson: str, within_m: float = 0.0
+) -> tuple[int, float] | None:
+    """(cell id, metres) of the set's cell nearest to a WGS84 prior that meets none: the gap
+    between the prior (grown by ``within_m``) and the cell's circle, measured geodesically
+    (a prior far outside the collection's UTM zone stays exact)."""
+    row = one(
+        conn,
+        "SELECT c.id, greatest(0, ST_Distance(ST_Transform(c.centre, 4326)::geography, "
+        "ST_SetSRID(ST_GeomFromGeoJSON(%(g)s), 4326)::geography) - c.radius_m - %(r)s) AS gap "
+        "FROM cell_set_cells sc JOIN cells c ON c.id = sc.cell_id WHERE sc.set_id = %(s)s "
+        "ORDER BY gap, c.id LIMIT 1",
+        {"g": prior_geojson, "r": within_m, "s": set_id},
+    )
+    return None if row is None else (int(row.id), float(row.gap))

@@ -130,6 +130,13 @@ def get_or_create(
         ) from None
     if created is None:  # another process created it first
         return require(conn, name), False
+    # Failures stored under the name while it did not exist now belong to it.
+    scalar(
+        conn,
+        "UPDATE ingest_failures SET collection_id = %(c)s, collection_name = NULL "
+        "WHERE collection_id IS NULL AND collection_name = %(n)s RETURNING 1",
+        {"c": created, "n": name},
+    )
     return Collection(int(created), name, int(srid)), True
 
 
@@ -158,3 +165,141 @@ def claim_feature_params(conn: DB, collection: Collection, params: dict[str, int
             f"features were made with {have}: use the same settings or another collection",
         )
     return Collection(collection.id, collection.name, collection.srid, dict(stored))
+
+
+def default_name(conn: DB) -> str:
+    """The collection a command means when none is named: the catalogue's only one.
+
+    Every command follows this one rule, so ``-c`` may be left out exactly when there is
+    nothing to choose between.
+    """
+    known = names(conn)
+    if len(known) == 1:
+        return known[0]
+    if not known:
+        raise NotReady("the catalogue has no collection yet", step="ingest")
+    shown = ", ".join(known[:10]) + (", ..." if len(known) > 10 else "")
+    raise InvalidOption(
+        "collection", None, f"must be given: the catalogue holds {len(known)} ({shown})"
+    )
+
+
+def extent(conn: DB, collection: Collection) -> tuple[float, float, float, float] | None:
+    """(west, south, east, north) of the collection's image positions, None when empty."""
+    row = one(
+        conn,
+        "SELECT ST_XMin(extent_wgs84) AS w, ST_YMin(extent_wgs84) AS s, "
+        "ST_XMax(extent_wgs84) AS e, ST_YMax(extent_wgs84) AS n "
+        "FROM collection_stats WHERE collection_id = %(c)s AND extent_wgs84 IS NOT NULL",
+        {"c": collection.id},
+    )
+    return None if row is None else (float(row.w), float(row.s), float(row.e), float(row.n))
+
+
+def overview(conn: DB) -> list[dict[str, Any]]:
+    """One summary per collection (by name): images, features, failures, current cells,
+    indexes, evaluation runs, extent — what `collections list` shows."""
+    found = rows(
+        conn,
+        """
+        SELECT s.name, s.srid, s.n_images, s.n_ready, s.n_registered, s.n_failed,
+               s.n_features, s.n_ingest_failures, s.created_at,
+               ST_XMin(s.extent_wgs84) AS west, ST_YMin(s.extent_wgs84) AS south,
+               ST_XMax(s.extent_wgs84) AS east, ST_YMax(s.extent_wgs84) AS north,
+               cs.version AS cell_set_version, cs.n_cells,
+               (SELECT count(*) FROM cell_indexes ci JOIN cell_set_cells sc USING (cell_id)
+                WHERE sc.set_id = cs.id) AS n_indexed_cells,
+               (SELECT count(*) FROM evaluation_runs r
+                WHERE r.collection_id = s.collection_id) AS n_runs
+        FROM collection_stats s
+        LEFT JOIN cell_sets cs ON cs.id = current_cell_set(s.collection_id)
+        ORDER BY s.name
+        """,
+    )
+    out = []
+    for r in found:
+        item = r._asdict()
+        item["created_at"] = r.created_at.isoformat()
+        box = [item.pop(k) for k in ("west", "south", "east", "north")]
+        item["extent_wgs84"] = None if box[0] is None else [float(v) for v in box]
+        item["n_cells"] = int(r.n_cells or 0)
+        out.append(item)
+    return out
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """What a collection holds on disk, read before its rows go."""
+
+    shard_paths: list[str]  # feature shards, relative to the data folder
+    index_paths: list[str]  # index folders in service, relative to the data folder
+    run_dirs: list[str]  # evaluation run folders (as stored: absolute or relative)
+    cell_ids: list[int]  # every cell of the collection, for their build locks
+
+
+def footprint(conn: DB, collection: Collection) -> Footprint:
+    c = {"c": collection.id}
+    return Footprint(
+        [
+            str(r.path)
+            for r in rows(conn, "SELECT path FROM feature_shards WHERE collection_id = %(c)s", c)
+        ],
+        [
+            str(r.path)
+            for r in rows(
+                conn,
+                "SELECT ci.path FROM cell_indexes ci JOIN cells cl ON cl.id = ci.cell_id "
+                "WHERE cl.collection_id = %(c)s",
+                c,
+            )
+        ],
+        [
+            str(r.out_dir)
+            for r in rows(
+                conn,
+                "SELECT out_dir FROM evaluation_runs WHERE collection_id = %(c)s "
+                "AND out_dir IS NOT NULL",
+                c,
+            )
+        ],
+        [int(r.id) for r in rows(conn, "SELECT id FROM cells WHERE collection_id = %(c)s", c)],
+    )
+
+
+# Children before parents (images point into feature shards with ON DELETE RESTRICT), so
+# each count is exact; the collection's own row goes last and cascades to any table added
+# later with a foreign key to it.
+_DELETE_ORDER = (
+    ("evaluation runs", "DELETE FROM evaluation_runs WHERE collection_id = %(c)s"),
+    (
+        "cell indexes",
+        "DELETE FROM cell_indexes ci USING cells cl "
+        "WHERE cl.id = ci.cell_id AND cl.collection_id = %(c)s",
+    ),
+    ("cells", "DELETE FROM cells WHERE collection_id = %(c)s"),
+    ("cell sets", "DELETE FROM cell_sets WHERE collection_id = %(c)s"),
+    ("images", "DELETE FROM images WHERE collection_id = %(c)s"),
+    ("feature shards", "DELETE FROM feature_shards WHERE collection_id = %(c)s"),
+    ("ingest failures", "DELETE FROM ingest_failures WHERE collection_id = %(c)s"),
+    ("collections", "DELETE FROM collections WHERE id = %(c)s"),
+)
+
+
+def delete(conn: DB, collection: Collection) -> dict[str, int]:
+    """Delete every row of the collection in the caller's transaction; rows per table."""
+    counts = {}
+    with driver(conn).cursor() as cur:
+        for what, sql in _DELETE_ORDER:
+            cur.execute(sql, {"c": collection.id})
+            counts[what] = cur.rowcount
+    return counts
+
+
+def forget_failures(conn: DB, name: str) -> int:
+    """Delete the failures kept under ``name`` while no such collection exists; how many."""
+    with driver(conn).cursor() as cur:
+        cur.execute(
+            "DELETE FROM ingest_failures WHERE collection_id IS NULL AND collection_name = %(n)s",
+            {"n": name},
+        )
+        return cur.rowcount
