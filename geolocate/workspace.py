@@ -20,11 +20,17 @@ class Workspace:
     collection: str
 
     @classmethod
-    def open(cls, settings: Settings, collection: str) -> "Workspace":
-        """The catalogue of ``settings`` (embedded: started and migrated) for ``collection``."""
+    def open(cls, settings: Settings, collection: str | None) -> "Workspace":
+        """The catalogue of ``settings`` (embedded: started and migrated) for ``collection``;
+        None: the catalogue's only collection (:func:`~geolocate.catalogue.collections.
+        default_name`, the rule every command follows)."""
         from geolocate.database import open_catalogue
 
-        return cls(open_catalogue(settings), settings.data_dir, collection)
+        engine = open_catalogue(settings)
+        if collection is None:
+            with engine.connect() as conn:
+                collection = collections.default_name(conn)
+        return cls(engine, settings.data_dir, collection)
 
     def on(self, collection: str) -> "Workspace":
         """The same catalogue and data folder, another collection."""

@@ -16,13 +16,14 @@ app = typer.Typer(
     "Command groups, one example each:\n\n"
     "\b\n"
     "  geolocate db status                 bring up the catalogue, show its schema\n"
+    "  geolocate collections list          the collections, their images and cells\n"
     "  geolocate ingest PHOTOS -c lund     photos with GPS into the catalogue\n"
     "  geolocate features extract -c lund  features for images registered without\n"
     "  geolocate cells build -c lund       split a collection into circular cells\n"
     "  geolocate index build -c lund       a FLANN index per cell\n"
     "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
-    "  geolocate evaluate -c lund -q DIR   recall within 80 m @k on known positions\n"
-    "  geolocate report 3 --out DIR        an HTML page of evaluation run 3\n"
+    "  geolocate evaluate -c lund --queries DIR  recall within 80 m @k on known positions\n"
+    "  geolocate report 3 -o DIR           an HTML page of evaluation run 3\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
     "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
@@ -70,6 +71,7 @@ def root(
 
 
 from geolocate.cli import cells as _cells  # noqa: E402
+from geolocate.cli import collections as _collections  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import demo as _demo  # noqa: E402
 from geolocate.cli import evaluate as _evaluate  # noqa: E402
@@ -80,6 +82,7 @@ from geolocate.cli import report as _report  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
+app.add_typer(_collections.app, name="collections")
 app.command("ingest")(_ingest.ingest)
 app.add_typer(_ingest.features_app, name="features")
 app.add_typer(_cells.app, name="cells")

@@ -8,12 +8,14 @@ from rich.console import Console
 from sqlalchemy import text
 from sqlalchemy.engine import make_url
 
-from geolocate import schema
+from geolocate import jsonio, schema
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
 from geolocate.config import Settings
 from geolocate.database import cluster_for, connect, open_catalogue
 from geolocate.errors import ConfigError, SchemaError
+from geolocate.housekeeping.gc import GRACE_S, collect
+from geolocate.words import plural
 
 app = typer.Typer(
     cls=Group,
@@ -76,7 +78,8 @@ def status(
         ).scalar_one_or_none()
     report: dict[str, Any] = {
         "database": "embedded" if settings.embedded else "external",
-        "url": engine.url.render_as_string(hide_password=True),
+        # libpq's spelling (psql takes it), not SQLAlchemy's postgresql+psycopg://
+        "url": engine.url.set(drivername="postgresql").render_as_string(hide_password=True),
         "data_dir": str(settings.data_dir),
         "server_version": server,
         "postgis_version": postgis,  # None: not enabled yet (`db upgrade` enables it)
@@ -163,3 +166,42 @@ def check(ctx: typer.Context) -> None:
     if problems:
         raise SchemaError("; ".join(problems))
     out.print(f"schema OK at {schema.state(engine).describe()}")
+
+
+@app.command()
+def gc(
+    ctx: typer.Context,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Only report what would be removed.")
+    ] = False,
+    grace: Annotated[
+        float,
+        typer.Option(
+            "--grace",
+            help="Seconds: a file younger than this is kept unless no job can be writing it.",
+            min=0,
+        ),
+    ] = GRACE_S,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Report and reclaim files no catalogue row points to: orphan feature shards (also
+    shards no image uses after overlapping ingests), index folders no index row names, and
+    the *.tmp folders of a killed index build. The data folder must belong to this
+    catalogue.
+
+    Example: geolocate db gc --dry-run
+    """
+    settings = settings_of(ctx)
+    report = collect(open_catalogue(settings), settings.data_dir, dry_run=dry_run, grace_s=grace)
+    if as_json:
+        typer.echo(jsonio.dumps(report.as_dict()))
+        return
+    for o in report.orphans:
+        out.print(f"{o.action:40} {o.kind:28} {o.bytes / 2**20:8.1f} MiB  {o.path}")
+    verb = "would reclaim" if dry_run else "reclaimed"
+    kept = sum(1 for o in report.orphans if o.action.startswith("kept"))
+    out.print(
+        f"{verb} {report.reclaimed_bytes / 2**20:,.1f} MiB in "
+        f"{plural(len(report.orphans) - kept, 'file or folder', 'files or folders')}"
+        + (f"; kept {kept} that a running job may still write" if kept else "")
+    )

@@ -1,7 +1,6 @@
 """`geolocate demo`: the whole flow on a synthetic city (or real photos), one command."""
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -9,7 +8,9 @@ import typer
 from rich.console import Console
 from rich.table import Column, Table
 
+from geolocate import jsonio
 from geolocate.cli.context import settings_of
+from geolocate.cli.options import AsJson, Quiet, Verbose, Workers
 from geolocate.cli.progress import Reporter
 from geolocate.demo import DemoOptions, run_demo, small
 from geolocate.evaluate.metrics import Summary
@@ -29,7 +30,7 @@ def demo(
         typer.Option(
             "--data",
             help="A folder of real geotagged photos with a manifest.csv whose role column "
-            "splits database (db) and query photos, e.g. ../shared/data/lund.",
+            "splits database (db) and query photos.",
         ),
     ] = None,
     images: Annotated[
@@ -55,18 +56,20 @@ def demo(
     out_dir: Annotated[
         Path | None,
         typer.Option(
-            "--out",
-            help="Folder for the plots and CSVs. Default: <data folder>/demo/results-<name>.",
+            "--output",
+            "-o",
+            help="Folder for the plots, CSVs and report. Default: "
+            "<data folder>/demo/results-<name>.",
             show_default=False,
         ),
     ] = None,
-    workers: Annotated[
-        int, typer.Option("--workers", "-j", help="Processes (0: all cores).", min=0)
-    ] = 0,
+    workers: Workers = 0,
     fresh: Annotated[
         bool, typer.Option("--fresh", help="Evaluate again even if the same runs are stored.")
     ] = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Run the whole flow and show what it measures: the README's main job.
 
@@ -81,7 +84,7 @@ def demo(
     \b
       geolocate demo                          # ~2,000 images, 50 queries
       geolocate demo --small                  # the size CI runs
-      geolocate demo --data ../shared/data/lund --prior-m 50
+      geolocate demo --data lund/ --prior-m 50   # a folder with manifest.csv
     """
     settings = settings_of(ctx)
     base = small() if small_size else DemoOptions()
@@ -98,10 +101,10 @@ def demo(
         fresh=fresh,
     )
     ws = Workspace.open(settings, "demo")
-    with Reporter(quiet=as_json) as progress:
+    with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         result = run_demo(ws, options, progress)
     if as_json:
-        typer.echo(json.dumps(result.as_dict()))
+        typer.echo(jsonio.dumps(result.as_dict()))
         return
     labels = list(result.summaries)
     table = Table(
@@ -114,6 +117,6 @@ def demo(
     out.print(table)
     steps = ", ".join(f"{step} {sec:.0f} s" for step, sec in result.seconds.items())
     out.print(f"took {sum(result.seconds.values()):.0f} s: {steps}")
-    out.print(f"plots and per-query CSVs in {result.out}:")
+    out.print(f"plots, per-query CSVs and the report in {result.out}:")
     for f in result.files:
-        out.print(f"  {f.name}")
+        out.print(f"  {f.relative_to(result.out) if f.is_relative_to(result.out) else f}")

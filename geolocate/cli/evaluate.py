@@ -1,6 +1,5 @@
 """`geolocate evaluate`: localize a query set with known positions and measure it."""
 
-import json
 import math
 from pathlib import Path
 from typing import Annotated
@@ -9,10 +8,22 @@ import typer
 from rich.console import Console
 from rich.table import Column, Table
 
+from geolocate import jsonio
+from geolocate.cli import deprecated
 from geolocate.cli.context import settings_of
-from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
+from geolocate.cli.options import (
+    AsJson,
+    Checks,
+    Collection,
+    MaxDist,
+    MemoryBudget,
+    MinConfidence,
+    Quiet,
+    Verbose,
+)
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
+from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
 from geolocate.evaluate import paired, runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
@@ -23,29 +34,31 @@ from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
 from geolocate.query.pool import PoolParams
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def evaluate(
     ctx: typer.Context,
-    collection: Collection = "default",
+    collection: Collection = None,
     queries: Annotated[
         Path | None,
         typer.Option(
             "--queries",
-            "-q",
             help="Query photos with EXIF GPS (a folder), or a CSV path,lat,lon[,role,matches] "
             "(with a role column, only 'query' rows).",
         ),
     ] = None,
     within: Annotated[
-        float, typer.Option("--within", help="A result this close (m) to the truth is right.")
+        float,
+        typer.Option("--within", help="A result this close (m) to the truth is right.", min=0),
     ] = 80.0,
-    k: Annotated[str, typer.Option("--k", help="Top-k cut-offs, comma separated.")] = (
-        "1,5,10,20,50"
-    ),
+    top_k: Annotated[
+        str, typer.Option("--top-k", "-k", help="Top-k cut-offs, comma separated.")
+    ] = "1,5,10,20,50",
     prior: Annotated[
         str,
         typer.Option(
@@ -54,19 +67,26 @@ def evaluate(
             "uniformly within it from the truth (a simulated GPS fix; seeded).",
         ),
     ] = "none",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated priors.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulated priors.", min=0)] = 0,
     label: Annotated[str | None, typer.Option("--label", help="A name for the run.")] = None,
-    out_dir: Annotated[
+    output: Annotated[
         Path | None,
         typer.Option(
-            "--out",
-            help="Folder for queries.csv and summary.json. Default: "
-            "<data folder>/evaluations/run-<id>.",
+            "--output",
+            "-o",
+            help="Folder for queries.csv, summary.json and (with --plots) the PNGs. Default: "
+            "<data folder>/evaluations/run-<id> (with --schemes: one subfolder per scheme).",
+            show_default=False,
         ),
     ] = None,
-    plot: Annotated[
-        Path | None, typer.Option("--plot", help="Write the PNG curves into this folder.")
-    ] = None,
+    with_plots: Annotated[
+        bool,
+        typer.Option(
+            "--plots",
+            help="Also draw recall_at_k.png, precision_at_k.png and coverage.png into --output.",
+        ),
+    ] = False,
+    plot: Annotated[Path | None, typer.Option("--plot", hidden=True)] = None,  # deprecated
     ablate: Annotated[
         bool,
         typer.Option(
@@ -110,12 +130,14 @@ def evaluate(
         str | None,
         typer.Option(
             "--schemes",
-            help="Compare cell schemes on the same queries, one stored run each: "
+            help="Compare cell schemes on the same queries, one stored run each, some of "
             "dynamic,fixed,single (the current set; a fixed-radius grid at equal index "
             "memory; one cell over everything). Builds missing baseline sets and indexes.",
         ),
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Measure localization on queries whose positions are known.
 
@@ -124,26 +146,24 @@ def evaluate(
     (a manifest's matches column); the median and 90th-percentile error of the estimated
     position; and how the confidence behaves (share answered, precision of the answers).
     The run is stored in the catalogue (evaluation_runs, evaluation_queries) with a
-    per-query CSV.
+    per-query CSV. Results go to stdout, progress to stderr.
 
     Examples:
 
     \b
-      geolocate evaluate -c city --queries /tmp/city/manifest.csv --plot plots/
-      geolocate evaluate -c lund --queries ../shared/data/lund --prior truth:200 --json
+      geolocate evaluate -c city --queries city/manifest.csv --plots -o results/
+      geolocate evaluate -c lund --queries lund/ --prior truth:200 --json
       geolocate evaluate --list
       geolocate evaluate --compare 3 4 5
-      geolocate evaluate -c city --queries /tmp/city/manifest.csv --schemes dynamic,fixed,single
+      geolocate evaluate -c city --queries city/manifest.csv --schemes dynamic,fixed,single
     """
-    ws = Workspace.open(settings_of(ctx), collection)
-    engine = ws.engine
-    if list_runs:
-        given = ctx.get_parameter_source("collection")
-        name = collection if given and given.name == "COMMANDLINE" else None
-        with engine.connect() as conn:
-            _print_list(runs.list_runs(conn, name), as_json)
-        return
-    if compare or run_ids:
+    settings = settings_of(ctx)
+    if list_runs or compare or run_ids:
+        engine = open_catalogue(settings)
+        if list_runs:
+            with engine.connect() as conn:
+                _print_list(runs.list_runs(conn, collection), as_json)
+            return
         if not compare or len(run_ids or []) < 2:
             raise ConfigError(
                 "give --compare and two or more run ids, e.g. --compare 3 4 "
@@ -152,11 +172,14 @@ def evaluate(
         with engine.connect() as conn:
             _print_compare([runs.load(conn, r) for r in run_ids or []], as_json)
         return
+    if plot is not None:
+        deprecated.warn("--plot DIR", "--plots (the PNGs go into --output)")
+    ws = Workspace.open(settings, collection)
     if queries is None:
         raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN ...)")
     options = EvalOptions(
         within_m=within,
-        ks=parse_ks(k),
+        ks=parse_ks(top_k),
         prior_radius_m=parse_prior(prior),
         seed=seed,
         ablate=ablate,
@@ -169,18 +192,22 @@ def evaluate(
     )
     if schemes is not None:
         names = [s.strip() for s in schemes.split(",") if s.strip()]
-        run_schemes(ws, queries, options, names, label, out_dir, plot, as_json)
+        plot_dir = plot
+        if with_plots and plot_dir is None:
+            plot_dir = output or ws.data_dir / "evaluations" / f"schemes-{ws.collection}"
+        run_schemes(ws, queries, options, names, label, output, plot_dir, as_json, quiet, verbose)
         return
     cases, skipped = load_queries(queries)  # bad input fails before any progress bar
-    with Reporter(quiet=as_json) as progress:
+    with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         job = run_evaluation(
             ws,
             cases,
             options,
             progress,
             label=label,
-            out_dir=out_dir,
+            out_dir=output,
             plot_dir=plot,
+            with_plots=with_plots,
             source=str(queries),
             skipped=skipped,
             overwrite=True,
@@ -211,7 +238,7 @@ def parse_ks(text: str) -> tuple[int, ...]:
     except ValueError:
         ks = ()
     if not ks or ks[0] < 1:
-        raise ConfigError(f"--k {text!r}: expected positive integers like 1,5,10,20,50")
+        raise ConfigError(f"--top-k {text!r}: expected positive integers like 1,5,10,20,50")
     return ks
 
 
@@ -219,7 +246,7 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
     summary = job.evaluation.summary
     if as_json:
         typer.echo(
-            json.dumps(
+            jsonio.dumps(
                 {
                     "run": job.run_id,
                     "out_dir": str(job.out_dir),
@@ -231,7 +258,7 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
         )
         return
     for item in job.skipped:
-        out.print(f"skipped: {item}")
+        err.print(f"skipped: {item}")
     table = Table(Column("measure", no_wrap=True), "value", title=f"evaluation run {job.run_id}")
     for name, value in summary_rows(summary):
         table.add_row(name, value)
@@ -245,12 +272,14 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
     out.print(f"per-query CSV and summary in {job.out_dir}")
     for f in job.files[2:]:
         out.print(f"plot: {f}")
+    if job.skipped:
+        out.print(f"{plural(len(job.skipped), 'query', 'queries')} skipped (listed on stderr)")
 
 
 def _print_list(stored: list[runs.StoredRun], as_json: bool) -> None:
     if as_json:
         typer.echo(
-            json.dumps(
+            jsonio.dumps(
                 [
                     {
                         "run": r.id,
@@ -292,7 +321,7 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
     if as_json:
         against = {c.other: c.as_dict() for c in comparisons}
         typer.echo(
-            json.dumps(
+            jsonio.dumps(
                 [
                     {
                         "run": r.id,
@@ -309,8 +338,10 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
         Column("measure", no_wrap=True),
         *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored],
     )
-    params = ["collection", "prior", "within_m", "queries", "code"]
-    for name in params:
+    # The query set's source is a parameter; "queries" below is the summary's count.
+    params = {"collection": None, "prior": "prior", "within_m": "within_m",
+              "query set": "queries", "code": None}  # fmt: skip
+    for name, key in params.items():
         values = []
         for r in stored:
             if name == "collection":
@@ -318,7 +349,7 @@ def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
             elif name == "code":
                 values.append(r.code_version)
             else:
-                values.append(str(r.params.get(name, "")))
+                values.append(str(r.params.get(key or name, "")))
         table.add_row(name, *values)
     rows = side_by_side([r.summary for r in stored])
     for measure, values in rows:

@@ -10,8 +10,10 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from typer._click.exceptions import NoArgsIsHelpError, UsageError
 from typer.core import TyperGroup
 
+from geolocate.cli import deprecated
 from geolocate.errors import GeolocateError, InvalidOption, NotReady
 
 err_console = Console(stderr=True)
@@ -25,7 +27,7 @@ class Group(TyperGroup):
     def resolve_command(self, ctx: Any, args: list[str]) -> Any:
         name, command, rest = super().resolve_command(ctx, args)
         ctx.meta[_LEAF] = command
-        return name, command, rest
+        return name, command, deprecated.rewrite(" ".join([*_path(ctx), name or ""]), rest)
 
     def invoke(self, ctx: Any) -> Any:
         if ctx.parent is not None:
@@ -36,6 +38,26 @@ class Group(TyperGroup):
             line = message(exc, ctx.meta.get(_LEAF))
             err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
             raise typer.Exit(exc.exit_code) from None
+        except UsageError as exc:  # a bad option value: one line too, exit code 2
+            if isinstance(exc, NoArgsIsHelpError):
+                raise
+            where = exc.ctx.command_path if exc.ctx is not None else ctx.command_path
+            line = exc.format_message().replace("Value error, ", "").rstrip(".")
+            err_console.print(
+                f"[bold red]error:[/] {line} (`{where} -h` lists the options)",
+                highlight=False,
+                soft_wrap=True,
+            )
+            raise typer.Exit(exc.exit_code) from None
+
+
+def _path(ctx: Any) -> list[str]:
+    """The subcommand names from below the root down to ``ctx`` ("cells" for cells build)."""
+    names = []
+    while ctx is not None and ctx.parent is not None:
+        names.append(ctx.info_name)
+        ctx = ctx.parent
+    return names[::-1]
 
 
 def message(exc: GeolocateError, command: Any) -> str:

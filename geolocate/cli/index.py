@@ -1,19 +1,20 @@
 """`geolocate index`: the per-cell FLANN indexes of a collection."""
 
-import json
 from typing import Annotated
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate import jsonio
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
-from geolocate.cli.options import Collection
+from geolocate.cli.options import AsJson, Collection, Quiet, Verbose, Workers
 from geolocate.cli.progress import Reporter
 from geolocate.errors import ConfigError
 from geolocate.index.build import IndexOptions, build_indexes
 from geolocate.index.flann import IndexParams
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -28,16 +29,15 @@ app = typer.Typer(
 @app.command("build")
 def build(
     ctx: typer.Context,
-    collection: Collection = "default",
+    collection: Collection = None,
     cells: Annotated[
         str, typer.Option("--cells", help="stale (default), all, or cell ids: 3,7,12")
     ] = "stale",
     trees: Annotated[int, typer.Option("--trees", help="Randomized kd-trees per cell.", min=1)] = 4,
-    workers: Annotated[
-        int, typer.Option("--workers", "-j", help="Cells built at once (0: all cores).", min=0)
-    ] = 1,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+    workers: Workers = 1,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Build the FLANN index of every cell whose index is missing, stale or damaged.
 
@@ -59,14 +59,19 @@ def build(
                 f"--cells {cells!r}: expected stale, all, or ids like 3,7,12"
             ) from None
     options = IndexOptions(which=which, params=IndexParams(trees=trees), workers=workers)
-    with Reporter(quiet=quiet or as_json) as progress:
+    with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         results = build_indexes(ws, options, progress)
     if as_json:
-        typer.echo(json.dumps([r.__dict__ for r in results]))
+        typer.echo(jsonio.dumps([r.__dict__ for r in results]))
         return
     table = Table(
-        "cell", "status", "reason", "features", "seconds", title=f"indexes of {collection}"
+        "cell",
+        "status",
+        "reason",
+        "features",
+        "seconds",
+        title=f"indexes of {ws.collection}: {plural(len(results), 'cell')}",
     )
     for r in results:
-        table.add_row(str(r.cell_id), r.status, r.reason, str(r.n_features), f"{r.seconds:.1f}")
-    out.print(table if results else f"all indexes of {collection!r} are up to date")
+        table.add_row(str(r.cell_id), r.status, r.reason, f"{r.n_features:,}", f"{r.seconds:.1f}")
+    out.print(table if results else f"all indexes of {ws.collection!r} are up to date")

@@ -1,6 +1,5 @@
 """`geolocate ingest` and `geolocate features`: photos into the catalogue and feature store."""
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -8,11 +7,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate import jsonio
 from geolocate.catalogue import collections
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
+from geolocate.cli.options import AsJson, Collection, Quiet, Role, Verbose, Workers
 from geolocate.cli.progress import Reporter
-from geolocate.errors import ConfigError
+from geolocate.config import Settings
+from geolocate.database import open_catalogue
+from geolocate.errors import CollectionNotFound, ConfigError, InvalidOption, NotReady
 from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
 from geolocate.features.sift import DEFAULT_MAX_FEATURES
 from geolocate.ingest import catalogue
@@ -23,6 +26,7 @@ from geolocate.ingest.pipeline import (
     extract_pending,
 )
 from geolocate.ingest.pipeline import ingest as run_ingest
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -35,8 +39,6 @@ features_app = typer.Typer(
     no_args_is_help=True,
 )
 
-Collection = Annotated[str, typer.Option("--collection", "-c", help="Collection name.")]
-Workers = Annotated[int, typer.Option("--workers", "-j", help="Processes (0: all cores).", min=0)]
 MaxSide = Annotated[
     int, typer.Option("--max-side", help="Downscale photos whose long side exceeds this.", min=16)
 ]
@@ -47,8 +49,6 @@ MaxPixels = Annotated[
 BatchSize = Annotated[
     int, typer.Option("--batch-size", help="Images per feature shard and commit.", min=1)
 ]
-AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
-Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
 
 
 def ingest(
@@ -57,10 +57,12 @@ def ingest(
         list[Path] | None,
         typer.Argument(help="Folders of geotagged photos (recursive), photos, or manifest CSVs."),
     ] = None,
-    collection: Collection = "default",
+    collection: Collection = None,
     srid: Annotated[
         int | None,
-        typer.Option("--srid", help="Metric SRID of a new collection (default: its UTM zone)."),
+        typer.Option(
+            "--srid", help="Metric SRID of a new collection (default: its UTM zone).", min=1
+        ),
     ] = None,
     positions_only: Annotated[
         bool,
@@ -78,38 +80,48 @@ def ingest(
         ),
     ] = False,
     role: Annotated[
-        str | None,
-        typer.Option("--role", help="Manifests: only rows whose role column is this (e.g. db)."),
+        Role | None,
+        typer.Option(
+            "--role",
+            help="Manifests with a role column: which rows to ingest. Default: db (the query "
+            "rows must not be in the database they are tested against).",
+            show_default=False,
+        ),
     ] = None,
     report: Annotated[
         bool, typer.Option("--report", help="List the collection's stored failures and exit.")
     ] = False,
     as_json: AsJson = False,
     quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Ingest geotagged photos: positions into the catalogue, SIFT features into shards.
 
     SOURCE is a folder (JPEG, PNG, TIFF with EXIF GPS), a photo, or a manifest CSV with
-    columns path,lat,lon[,heading,alt_m] (paths relative to the manifest). Re-running is
-    harmless: photos already stored (same content) are skipped. Exit code 0 when every
-    item was ingested, 3 when some failed (the rest are stored; see --report).
+    columns path,lat,lon[,heading,alt_m,role] (paths relative to the manifest; with a role
+    column only the db rows unless --role says otherwise). Re-running is harmless: photos
+    already stored (same content) are skipped. Exit code 0 when every item was ingested, 3
+    when some failed (the rest are stored; see --report).
 
-    Example: geolocate ingest ~/photos/lund --collection lund
+    Examples:
+
+    \b
+      geolocate ingest ~/photos/lund --collection lund
+      geolocate ingest lund/manifest.csv -c lund            # its db rows
+      geolocate ingest --report -c lund
     """
-    ws = Workspace.open(settings_of(ctx), collection)
+    settings = settings_of(ctx)
     if report:
-        with ws.engine.connect() as conn:
-            col = collections.require(conn, collection)
-            rows = catalogue.failure_report(conn, col.id)
-        if as_json:
-            typer.echo(json.dumps(rows))
-            return
-        for row in rows:
-            out.print(f"{row['reason']:16} {row['path']}  {row['detail']}")
-        out.print(f"{len(rows)} failure(s) stored for collection {collection!r}")
+        _report(settings, collection, as_json)
         return
     if not sources:
         raise ConfigError("give at least one SOURCE folder, photo or manifest (or --report)")
+    try:
+        ws = Workspace.open(settings, collection)
+    except NotReady:  # no -c and no collection yet: the first ingest names one
+        raise InvalidOption(
+            "collection", None, "must be given: it names the collection this creates"
+        ) from None
     options = IngestOptions(
         srid=srid,
         positions_only=positions_only,
@@ -119,17 +131,36 @@ def ingest(
         max_pixels=max_pixels,
         batch_size=batch_size,
         allow_outside=allow_outside,
-        role=role,
+        role=role.value if role else None,
     )
-    with Reporter(quiet=quiet or as_json) as progress:
+    with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         summary = run_ingest(ws, sources, options, progress)
-    _finish(summary, as_json)
+    _finish(ws, summary, as_json)
+
+
+def _report(settings: Settings, collection: str | None, as_json: bool) -> None:
+    """The stored failures, also of a collection whose every photo failed (never created)."""
+    engine = open_catalogue(settings)
+    with engine.connect() as conn:
+        name = collection or collections.default_name(conn)
+        col = collections.find(conn, name)
+        rows = catalogue.failure_report(conn, col.id if col else None, name)
+        if col is None and not rows:
+            raise CollectionNotFound(name, collections.names(conn))
+    if as_json:
+        typer.echo(jsonio.dumps(rows))
+        return
+    for row in rows:
+        out.print(f"{row['reason']:16} {row['path']}  {row['detail']}")
+    out.print(f"{plural(len(rows), 'failure')} stored for collection {name!r}")
+    if col is None:
+        out.print(f"collection {name!r} was not created: no photo of it could be ingested yet")
 
 
 @features_app.command("extract")
 def extract(
     ctx: typer.Context,
-    collection: Collection = "default",
+    collection: Collection = None,
     workers: Workers = 0,
     max_side: MaxSide = DEFAULT_MAX_SIDE,
     max_features: MaxFeatures = DEFAULT_MAX_FEATURES,
@@ -137,6 +168,7 @@ def extract(
     batch_size: BatchSize = 64,
     as_json: AsJson = False,
     quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Extract features for every image of the collection registered without them.
 
@@ -150,14 +182,15 @@ def extract(
         max_pixels=max_pixels,
         batch_size=batch_size,
     )
-    with Reporter(quiet=quiet or as_json) as progress:
+    with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         summary = extract_pending(ws, options, progress)
-    _finish(summary, as_json)
+    _finish(ws, summary, as_json)
 
 
-def _finish(summary: IngestSummary, as_json: bool) -> None:
+def _finish(ws: Workspace, summary: IngestSummary, as_json: bool) -> None:
+    created = ws.find() is not None
     if as_json:
-        typer.echo(json.dumps(summary.as_dict()))
+        typer.echo(jsonio.dumps({**summary.as_dict(), "collection_exists": created}))
     else:
         table = Table(title=f"collection {summary.collection}", show_header=False)
         table.add_row("ingested", str(summary.ingested))
@@ -165,13 +198,28 @@ def _finish(summary: IngestSummary, as_json: bool) -> None:
         table.add_row("duplicates (same content, other path)", str(len(summary.duplicates)))
         for reason, count in summary.failed_by_reason.items():
             table.add_row(f"failed: {reason}", str(count))
+        for found, count in summary.skipped_by_role.items():
+            table.add_row(f"skipped: role {found} (not {summary.role})", str(count))
         table.add_row("features stored", str(summary.features))
         out.print(table)
+        if summary.skipped_rows:
+            out.print(
+                f"skipped {plural(summary.skipped_rows, 'manifest row')} whose role is not "
+                f"{summary.role} (--role all takes every row)"
+            )
         for path, other in summary.duplicates[:20]:
             out.print(f"duplicate: {path} = {other}")
         for _path, error in summary.failures[:20]:
             err.print(f"failed ({error.reason}): {error}")
         if len(summary.failures) > 20:
-            err.print(f"... and {len(summary.failures) - 20} more: geolocate ingest --report")
+            err.print(
+                f"... and {len(summary.failures) - 20} more: "
+                f"geolocate ingest --report -c {summary.collection}"
+            )
+        if summary.failures and not created:
+            err.print(
+                f"no photo could be ingested, so collection {summary.collection!r} was not "
+                "created; its failures are stored under its name (--report shows them)"
+            )
     if summary.exit_code:
         raise typer.Exit(EXIT_SOME_FAILED)

@@ -1,17 +1,53 @@
-"""Options that several commands share, declared once so their names and help agree."""
+"""Options that several commands share, declared once so their names and help agree.
 
+One meaning per letter across every command: ``-c/--collection``, ``-o/--output`` (a file
+or folder written), ``-j/--workers`` (processes), ``-k/--top-k``, ``-q/--quiet``,
+``-v/--verbose``, ``-n/--examples``, ``-h/--help``. ``tests/test_cli.py`` walks every
+command and holds it so.
+"""
+
+from enum import StrEnum
 from typing import Annotated
 
 import typer
 
-Collection = Annotated[str, typer.Option("--collection", "-c", help="Collection name.")]
+Collection = Annotated[
+    str | None,
+    typer.Option(
+        "--collection",
+        "-c",
+        help="Collection name. Default: the catalogue's only collection (an error lists "
+        "them when there are several).",
+        show_default=False,
+    ),
+]
 Checks = Annotated[int, typer.Option("--checks", help="FLANN leaves visited per feature.", min=1)]
 MaxDist = Annotated[
-    float, typer.Option("--max-dist", help="Squared L2 descriptor distance threshold.")
+    float,
+    typer.Option("--max-dist", help="Squared L2 descriptor distance threshold.", min=1.0),
 ]
 MinConfidence = Annotated[
-    float, typer.Option("--min-confidence", help="Below this the place is 'unknown'.")
+    float,
+    typer.Option(
+        "--min-confidence", help="Below this the place is 'unknown' (0 to 1).", min=0.0, max=1.0
+    ),
 ]
 MemoryBudget = Annotated[
     int, typer.Option("--memory-budget", help="MB of cell indexes kept loaded.", min=1)
 ]
+Workers = Annotated[int, typer.Option("--workers", "-j", help="Processes (0: all cores).", min=0)]
+AsJson = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+Quiet = Annotated[
+    bool, typer.Option("--quiet", "-q", help="No progress bars or notes on stderr (errors show).")
+]
+Verbose = Annotated[
+    bool, typer.Option("--verbose", "-v", help="Also the detail notes of each step, on stderr.")
+]
+
+
+class Role(StrEnum):
+    """Which rows of a manifest with a role column."""
+
+    all = "all"
+    db = "db"
+    query = "query"

@@ -1,17 +1,30 @@
 """`geolocate query`: where were these photos taken?"""
 
-import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from PIL import Image
 from rich.console import Console
 from rich.table import Table
 
+from geolocate import jsonio
 from geolocate.cli.context import settings_of
-from geolocate.cli.options import Checks, Collection, MaxDist, MemoryBudget, MinConfidence
+from geolocate.cli.options import (
+    Checks,
+    Collection,
+    MaxDist,
+    MemoryBudget,
+    MinConfidence,
+    Quiet,
+    Verbose,
+)
+from geolocate.cli.progress import Reporter
 from geolocate.errors import ConfigError, GeolocateError, RejectedItem
+from geolocate.evaluate.metrics import metres
+from geolocate.ingest.exif import gps_position
 from geolocate.ingest.sources import IMAGE_SUFFIXES
+from geolocate.progress import Event
 from geolocate.query import prior as priors
 from geolocate.query.draw import save_matches
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
@@ -26,21 +39,32 @@ err = Console(stderr=True, highlight=False, soft_wrap=True)
 def query(
     ctx: typer.Context,
     photo: Annotated[Path | None, typer.Argument(help="The photo to localize.")] = None,
-    collection: Collection = "default",
+    collection: Collection = None,
     prior: Annotated[
-        str | None, typer.Option("--prior", help="Circle prior: LAT,LON,RADIUS_M.")
+        str | None,
+        typer.Option(
+            "--prior",
+            help="Circle prior LAT,LON,RADIUS_M: latitude first, degrees and metres "
+            "(unlike --prior-bbox, which is longitude first).",
+        ),
     ] = None,
     prior_bbox: Annotated[
-        str | None, typer.Option("--prior-bbox", help="Box prior: WEST,SOUTH,EAST,NORTH.")
+        str | None,
+        typer.Option(
+            "--prior-bbox",
+            help="Box prior WEST,SOUTH,EAST,NORTH in degrees: longitude first "
+            "(unlike --prior's LAT,LON).",
+        ),
     ] = None,
     prior_geojson: Annotated[
-        Path | None, typer.Option("--prior-geojson", help="GeoJSON file with the prior region.")
+        Path | None,
+        typer.Option("--prior-geojson", help="GeoJSON file with the prior region (WGS84)."),
     ] = None,
     prior_exif: Annotated[
         float | None,
         typer.Option("--prior-exif", help="Circle of this radius (m) around the photo's EXIF GPS."),
     ] = None,
-    top: Annotated[int, typer.Option("--top", help="Results to show.", min=1)] = 10,
+    top_k: Annotated[int, typer.Option("--top-k", "-k", help="Results to show.", min=1)] = 10,
     checks: Checks = MatchParams.checks,
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
     min_confidence: MinConfidence = PoolParams.unknown_below,
@@ -53,19 +77,32 @@ def query(
         bool, typer.Option("--json", help="JSON (JSON Lines with --batch).")
     ] = False,
     explain: Annotated[bool, typer.Option("--explain", help="Per-stage times and counts.")] = False,
-    save_matches_png: Annotated[
+    output: Annotated[
         Path | None,
-        typer.Option("--save-matches", help="PNG of the query beside its best match."),
+        typer.Option(
+            "--output",
+            "-o",
+            help="Write a PNG of the query beside its best match with the RANSAC inliers "
+            "(with --batch: a folder, one PNG per photo).",
+        ),
     ] = None,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Localize a photo: where was it taken?
 
     Matches the photo's SIFT features in the cells that intersect the prior (all cells
     without one), verifies the best candidates with fundamental-matrix RANSAC, pools the
     cells and ranks the database images. Prints the estimated position and its confidence
-    ("unknown" below --min-confidence) and the ranked images.
+    ("unknown" below --min-confidence) and the ranked images. With --batch, a photo that
+    fails is named on stderr (an error line with --json) and the rest go on; exit code 3.
 
-    Example: geolocate query photo.jpg -c lund --prior 55.698,13.195,300 --json
+    Examples:
+
+    \b
+      geolocate query photo.jpg -c lund --prior 55.698,13.195,300 --json
+      geolocate query photo.jpg -c lund --prior-bbox 13.18,55.69,13.21,55.71
+      geolocate query --batch photos/ -c lund --json > answers.jsonl
     """
     settings = settings_of(ctx)
     given = [p for p in (prior, prior_bbox, prior_geojson, prior_exif) if p is not None]
@@ -76,40 +113,78 @@ def query(
     if (photo is None) == (batch is None):
         raise ConfigError("give one PHOTO, or --batch FOLDER|LIST")
     options = QueryOptions(
-        top=top,
+        top=top_k,
         match=MatchParams(checks=checks, max_dist_sq=max_dist),
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
     )
     localizer = Localizer(Workspace.open(settings, collection), options)
     photos = [photo] if photo is not None else _batch_photos(batch)  # type: ignore[arg-type]
+    fixed_prior = _prior(prior, prior_bbox, prior_geojson)  # a bad one stops before any photo
     failed = 0
-    for path in photos:
-        the_prior = _prior(path, prior, prior_bbox, prior_geojson, prior_exif)
-        try:
-            if not path.is_file():
-                raise RejectedItem("missing", f"{path}: no such photo")
-            result = localizer.localize(path, the_prior)
-        except (RejectedItem, GeolocateError) as exc:
-            if batch is None:
-                raise
-            failed += 1
-            typer.echo(
-                json.dumps({"photo": str(path), "error": str(exc)}) if as_json else f"{path}: {exc}"
-            )
-            continue
-        if save_matches_png is not None and result.ranked:
-            best = result.ranked[0]
-            target = save_matches_png if batch is None else save_matches_png / f"{path.stem}.png"
-            save_matches(
-                path, result.query_xy, Path(best.place.path), best.match, target, localizer.max_side
-            )
-        if as_json:
-            typer.echo(json.dumps(result.as_dict(explain)))
-        else:
-            _print(result, explain)
+    with Reporter(quiet=quiet or batch is None, verbose=verbose) as progress:
+        progress(Event(TASK, total=len(photos)))
+        for path in photos:
+            try:
+                the_prior = fixed_prior
+                if prior_exif is not None:
+                    the_prior = priors.from_exif(path, prior_exif)
+                if not path.is_file():
+                    raise RejectedItem("missing", f"{path}: no such photo")
+                result = localizer.localize(path, the_prior)
+            except (RejectedItem, GeolocateError) as exc:
+                if batch is None:
+                    raise
+                failed += 1
+                _failed(path, exc, as_json)
+                continue
+            finally:
+                progress(Event(TASK, advance=1))
+            drawn = _draw(localizer, path, result, output, batch is not None)
+            if as_json:
+                typer.echo(jsonio.dumps({**result.as_dict(explain), "matches_png": drawn}))
+            else:
+                _print(result, explain, drawn)
     if failed:
         raise typer.Exit(3)
+
+
+TASK = "localizing"
+
+
+def _failed(path: Path, exc: GeolocateError, as_json: bool) -> None:
+    """A batch photo that failed: a JSON line on stdout, else one line on stderr."""
+    message = str(exc)
+    if as_json:
+        typer.echo(jsonio.dumps({"photo": str(path), "error": message}))
+        return
+    # Rejections name their file already ("photos/bad.jpg: not an image"): not twice.
+    err.print(message if str(path) in message else f"{path}: {message}")
+
+
+def _draw(
+    localizer: Localizer, path: Path, result: QueryResult, output: Path | None, batch: bool
+) -> str | None:
+    """Draw the best match into ``output`` (a folder with --batch); the PNG's path."""
+    if output is None or not result.ranked:
+        return None
+    best = result.ranked[0]
+    target = output / f"{path.stem}.png" if batch else output
+    truth = _exif_position(path)
+    truth_m = None if truth is None else metres(truth[0], truth[1], best.place.lat, best.place.lon)
+    save_matches(path, result.query_xy, Path(best.place.path), best.match, target,
+                 localizer.max_side, truth_m=truth_m)  # fmt: skip
+    return str(target)
+
+
+def _exif_position(photo: Path) -> tuple[float, float] | None:
+    """The photo's own EXIF GPS position (the truth, when it has one)."""
+    try:
+        with Image.open(photo) as img:
+            position = gps_position(img, photo)
+    except (RejectedItem, OSError):
+        return None
+    return position.lat, position.lon
 
 
 def _batch_photos(batch: Path) -> list[Path]:
@@ -120,24 +195,28 @@ def _batch_photos(batch: Path) -> list[Path]:
     raise ConfigError(f"--batch {batch}: not a folder or a file listing photos")
 
 
-def _prior(
-    photo: Path, circle: str | None, bbox: str | None, geojson: Path | None, exif: float | None
-) -> priors.Prior | None:
+def _prior(circle: str | None, bbox: str | None, geojson: Path | None) -> priors.Prior | None:
+    """The prior every photo shares (an EXIF prior is each photo's own)."""
     if circle is not None:
         return priors.circle(circle)
     if bbox is not None:
         return priors.bbox(bbox)
     if geojson is not None:
         return priors.geojson_file(geojson)
-    if exif is not None:
-        return priors.from_exif(photo, exif)
     return None
 
 
-def _print(result: QueryResult, explain: bool) -> None:
+def _print(result: QueryResult, explain: bool, drawn: str | None) -> None:
     est = result.estimate
     where = f"{est.lat:.6f}, {est.lon:.6f}" if est.lat is not None else "-"
-    verdict = "" if est.known else "  (unknown: below the confidence threshold)"
+    if est.known:
+        verdict = ""
+    elif not result.cells:
+        verdict = "  (unknown: no cell to search, see the note)"
+    elif not result.ranked:
+        verdict = "  (unknown: no database image matched)"
+    else:
+        verdict = "  (unknown: below the confidence threshold)"
     out.print(f"{result.photo}: {where}  confidence {est.confidence:.2f}{verdict}")
     for note in result.notes:
         out.print(f"  note: {note}")
@@ -155,4 +234,6 @@ def _print(result: QueryResult, explain: bool) -> None:
     if result.ranked:
         out.print(table)
     if explain:
-        out.print(json.dumps(result.as_dict(True)["explain"], indent=1))
+        out.print(jsonio.dumps(result.as_dict(True)["explain"], indent=1))
+    if drawn:
+        out.print(f"wrote the best match's inliers to {drawn}")

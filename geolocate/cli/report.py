@@ -1,13 +1,14 @@
 """`geolocate report`: one self-contained HTML page of a stored evaluation run."""
 
-import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
+from geolocate import jsonio
 from geolocate.cli.context import settings_of
+from geolocate.cli.options import AsJson
 from geolocate.database import open_catalogue
 from geolocate.evaluate.report import DEFAULT_EXAMPLES, write_report
 
@@ -21,13 +22,13 @@ def report(
     ],
     out_dir: Annotated[
         Path | None,
-        typer.Option("--out", "-o", help="Folder for index.html. Default: ./report-<RUN>."),
+        typer.Option("--output", "-o", help="Folder for index.html. Default: ./report-<RUN>."),
     ] = None,
     examples: Annotated[
         int,
         typer.Option("--examples", "-n", help="Best and worst queries drawn, each.", min=0),
     ] = DEFAULT_EXAMPLES,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    as_json: AsJson = False,
 ) -> None:
     """Write one HTML page of a stored evaluation run, for looking rather than reading.
 
@@ -39,7 +40,7 @@ def report(
     Examples:
 
     \b
-      geolocate report 3 --out reports/run-3
+      geolocate report 3 -o reports/run-3
       geolocate report 3 --examples 5 --json
     """
     settings = settings_of(ctx)
@@ -47,7 +48,7 @@ def report(
     made = write_report(engine, run, out_dir or Path(f"report-{run}"), examples)
     if as_json:
         typer.echo(
-            json.dumps(
+            jsonio.dumps(
                 {
                     "run": made.run_id,
                     "path": str(made.path),

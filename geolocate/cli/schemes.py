@@ -1,12 +1,12 @@
 """`geolocate evaluate --schemes`: the same queries on dynamic, fixed and single-cell sets."""
 
-import json
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.table import Column, Table
 
+from geolocate import jsonio
 from geolocate.cli.progress import Reporter
 from geolocate.evaluate import paired
 from geolocate.evaluate import schemes as api
@@ -27,9 +27,11 @@ def run_schemes(
     out_dir: Path | None,
     plot_dir: Path | None,
     as_json: bool,
+    quiet: bool = False,
+    verbose: bool = False,
 ) -> None:
     """Run the comparison and print one table (or, with ``as_json``, the list of runs)."""
-    with Reporter(quiet=as_json) as progress:
+    with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         report = api.evaluate_schemes(
             ws,
             queries,
@@ -47,7 +49,7 @@ def run_schemes(
     if as_json:
         against = {c.other: c.as_dict() for c in comparisons}
         typer.echo(
-            json.dumps(
+            jsonio.dumps(
                 [
                     {**run, **({"difference": against[s.name]} if s.name in against else {})}
                     for run, s in zip(api.runs_json(report), sides, strict=True)

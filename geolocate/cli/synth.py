@@ -7,6 +7,7 @@ import typer
 from rich.console import Console
 
 from geolocate.cli.group import Group
+from geolocate.cli.options import Quiet, Verbose
 from geolocate.cli.progress import Reporter
 from geolocate.synth.geo import parse_origin
 
@@ -23,12 +24,13 @@ Extent = Annotated[
     float | None,
     typer.Option(
         "--extent-km",
+        min=0.01,
         help="Side of the square region in km. Default: sized so that urban cores cover ~3%.",
         show_default=False,
     ),
 ]
 Seed = Annotated[
-    int, typer.Option("--seed", help="Random seed: same seed and arguments, same bytes.")
+    int, typer.Option("--seed", help="Random seed: same seed and arguments, same bytes.", min=0)
 ]
 Contrast = Annotated[
     float | None,
@@ -37,6 +39,7 @@ Contrast = Annotated[
         help="Images per km² in the towns over the countryside (the cell paper's urban/rural "
         "Taiwan: ~2000). Default: ~180, 85% of the images in the towns.",
         show_default=False,
+        min=1.0,
     ),
 ]
 
@@ -57,12 +60,18 @@ def city(
     workers: Annotated[
         int | None,
         typer.Option(
-            "--workers", help="Rendering processes. Default: all cores.", show_default=False
+            "--workers",
+            "-j",
+            help="Rendering processes. Default: all cores.",
+            show_default=False,
+            min=1,
         ),
     ] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the outputs of an earlier run in OUT_DIR.")
     ] = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Render a synthetic city: geotagged JPEG database and query images with ground truth.
 
@@ -78,7 +87,7 @@ def city(
         images, queries, seed, parse_origin(origin), extent_km, workers, density_contrast
     )
     params.validate()
-    with Reporter() as progress:
+    with Reporter(quiet=quiet, verbose=verbose) as progress:
         result = make_city(out_dir, params, overwrite, progress)
     urban, rural = result.density_per_km2
     kinds = ", ".join(f"{n} {k}" for k, n in result.query_kinds.items()) or "none"
@@ -93,12 +102,14 @@ def city(
 def positions(
     out_csv: Annotated[Path, typer.Argument(help="CSV to write: path,lat,lon,heading.")],
     count: Annotated[
-        int, typer.Option("--count", help="Rows (images), 12 per sample point.")
+        int, typer.Option("--count", help="Rows (images), 12 per sample point.", min=1)
     ] = 1_000_000,
     seed: Seed = 0,
     origin: Origin = "55.7047,13.1910",
     extent_km: Extent = None,
     density_contrast: Contrast = None,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Write realistic database image positions without pixels, streamed in chunks.
 
@@ -107,7 +118,7 @@ def positions(
     from geolocate.synth.positions import density_per_km2, write_positions
 
     where = parse_origin(origin)
-    with Reporter() as progress:
+    with Reporter(quiet=quiet, verbose=verbose) as progress:
         layout = write_positions(out_csv, count, seed, where, extent_km, progress, density_contrast)
     urban, rural = density_per_km2(layout)
     out.print(
