@@ -53,7 +53,7 @@ def one_line_error(result: object, code: int, *fragments: str) -> None:
             2,
             ["--spacing is wider", "would leave gaps"],
         ),
-        (["build", "-c", "full", "--scheme", "grid"], 2, ["--scheme must be dynamic or fixed"]),
+        (["build", "-c", "full", "--scheme", "grid"], 2, ["'grid' is not one of 'dynamic', 'fixed'"]),
         (["build", "-c", "full", "--min-radius", "0"], 2, ["--min-radius must be"]),
         (["build", "-c", "full", "--count", "features"], 1, ["has features yet"]),
         (
@@ -62,8 +62,9 @@ def one_line_error(result: object, code: int, *fragments: str) -> None:
             ["has no cells yet: run `geolocate cells build -c full` first"],
         ),
         (["update", "-c", "nowhere"], 1, ["does not exist"]),
-        (["stats"], 1, ["no collection has cells yet: run `geolocate cells build` first"]),
-        (["export", "--format", "shp"], 2, ["--format must be one of geojson, json"]),
+        (["stats"], 2, ["--collection must be given: the catalogue holds 2 (empty, full)"]),
+        (["stats", "-c", "full"], 1, ["has no cells yet: run `geolocate cells build -c full`"]),
+        (["export", "-c", "full", "--format", "shp"], 2, ["'shp' is not one of 'geojson'"]),
     ],
 )
 def test_bad_input_is_one_line(
@@ -83,7 +84,7 @@ def test_build_stats_plot_and_export(engine: Engine, db_url: URL, tmp_path: Path
     report = json.loads(built.stdout)
     assert report["n_cells"] == 4 and report["version"] == 1
 
-    result = cells(db_url, "stats", "--json", "--plot", str(tmp_path / "plots"))
+    result = cells(db_url, "stats", "--json", "-o", str(tmp_path / "plots"))
     assert result.exit_code == 0, result.output
     stats = json.loads(result.stdout)
     assert stats["n_cells"] == 4

@@ -25,7 +25,7 @@ def counts(engine: Engine) -> tuple[int, ...]:
 
 def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     out = tmp_path / "results"
-    first = cli(db_url, tmp_path, "demo", "--small", "--out", str(out), "--json")
+    first = cli(db_url, tmp_path, "demo", "--small", "-o", str(out), "--json")
     assert first.exit_code == 0, first.output
     result = json.loads(first.stdout)
     assert list(result["runs"]) == ["no prior", "prior 200 m"]
@@ -49,7 +49,7 @@ def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path
     assert summary["precision"]["50"] > 0.3, "the small city should localize some queries"
 
     before = counts(engine)
-    again = cli(db_url, tmp_path, "demo", "--small", "--out", str(out), "--json")
+    again = cli(db_url, tmp_path, "demo", "--small", "-o", str(out), "--json")
     assert again.exit_code == 0, again.output
     assert {"world", "ingest", "cells", "indexes"} <= set(json.loads(again.stdout)["reused"])
     assert counts(engine) == before

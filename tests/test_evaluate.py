@@ -50,7 +50,7 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
     # 5 m is tighter than Lund's GPS spread, so the measures are not all 100%.
     result = cli(
         db_url, tmp_path, "evaluate", "-c", "lund", "--queries", str(shared_data() / "lund"),
-        "--within", "5", "--k", "1,2,5", "--min-confidence", "0.9", "--plot",
+        "--within", "5", "-k", "1,2,5", "--min-confidence", "0.9", "--plots", "-o",
         str(tmp_path / "plots"), "--label", "tight", "--json",
     )  # fmt: skip
     assert result.exit_code == 0, result.output
@@ -59,13 +59,13 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
     assert len(rows) == summary["n_queries"] == 14
     expected = by_hand(rows, 5.0, 0.9)
     for k in KS:
-        assert summary["recall"][str(k)] == expected[f"recall@{k}"]
+        assert summary["recall"][str(k)] == pytest.approx(expected[f"recall@{k}"], rel=1e-14)
     assert 0 < summary["recall"]["1"] < 1, "a 5 m bar should split the Lund queries"
     assert summary["recall"]["1"] <= summary["recall"]["2"] <= summary["recall"]["5"]
-    assert summary["error_median_m"] == expected["median"]
-    assert summary["error_p90_m"] == expected["p90"]
-    assert summary["answered"] == expected["answered"]
-    assert summary["answered_precision"] == expected["answered_precision"]
+    assert summary["error_median_m"] == pytest.approx(expected["median"], rel=1e-14)
+    assert summary["error_p90_m"] == pytest.approx(expected["p90"], rel=1e-14)
+    assert summary["answered"] == pytest.approx(expected["answered"], rel=1e-14)
+    assert summary["answered_precision"] == pytest.approx(expected["answered_precision"], rel=1e-14)
     assert summary["precision"] is None  # the Lund manifest lists no true matches
     # Each CSV error is the geodesic distance from the estimate to the truth.
     for r in rows:
@@ -89,14 +89,14 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
         ).one()
     assert run.id == summary["run"] and run.label == "tight" and run.n_queries == 14
     assert run.params["within_m"] == 5.0 and run.params["prior"] == "none"
-    assert run.summary["recall"] == summary["recall"]
+    assert run.summary["recall"] == pytest.approx(summary["recall"], rel=1e-14)
     assert run.code_version.startswith("0.")
     assert tuple(stored) == (14, len([r for r in rows if r["error_m"]]))
 
     # Two query processes give the same answers, query by query.
     parallel = cli(
         db_url, tmp_path, "evaluate", "-c", "lund", "--queries", str(shared_data() / "lund"),
-        "--within", "5", "--k", "1,2,5", "--min-confidence", "0.9", "-j", "2", "--json",
+        "--within", "5", "-k", "1,2,5", "--min-confidence", "0.9", "-j", "2", "--json",
     )  # fmt: skip
     assert parallel.exit_code == 0, parallel.output
     again = read_csv(Path(json.loads(parallel.stdout)["out_dir"]) / "queries.csv")
@@ -106,7 +106,7 @@ def test_lund_run_matches_a_hand_computation_and_is_stored(
 
     # A run with a simulated prior; the runs are listed and compared side by side.
     second = cli(
-        db_url, tmp_path, "evaluate", "-c", "lund", "-q",
+        db_url, tmp_path, "evaluate", "-c", "lund", "--queries",
         str(shared_data() / "lund" / "manifest.csv"), "--prior", "truth:30", "--seed", "4",
         "--ablate", "-j", "2", "--json",
     )  # fmt: skip
@@ -192,7 +192,7 @@ def test_bad_arguments_are_one_line_errors(engine: Engine, db_url: URL, tmp_path
     for args, needle in [
         (["--prior", "gps:30"], "truth:RADIUS_M"),
         (["--prior", "truth:-5"], "truth:RADIUS_M"),
-        (["--k", "0,5"], "positive integers"),
+        (["-k", "0,5"], "positive integers"),
         (["--queries", str(tmp_path / "absent")], "not a folder"),
         ([], "give --queries"),
         (["--compare", "98", "99"], "no evaluation run 98"),

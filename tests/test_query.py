@@ -176,7 +176,7 @@ def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_pat
         "-c",
         "lund",
         "--json",
-        "--save-matches",
+        "-o",
         str(tmp_path / "png"),
     )
     assert result.exit_code == 3  # one photo failed, the rest answered

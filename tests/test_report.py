@@ -132,7 +132,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
         assert done.exit_code == 0, done.output
     queries = query_set(engine, tmp_path / "queries")
     evaluated = cli(
-        db_url, data, "evaluate", "-c", "lund", "-q", str(queries), "--label", "a <b>", "--json"
+        db_url, data, "evaluate", "-c", "lund", "--queries", str(queries), "--label", "a <b>", "--json"
     )
     assert evaluated.exit_code == 0, evaluated.output
     run_id = json.loads(evaluated.stdout)["run"]
@@ -140,7 +140,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
         stored = runs.load(conn, run_id)
 
     out = tmp_path / "report"
-    made = cli(db_url, data, "report", str(run_id), "--out", str(out))
+    made = cli(db_url, data, "report", str(run_id), "-o", str(out))
     assert made.exit_code == 0, made.output
     index = out / "index.html"
     assert str(index) in made.output
@@ -188,7 +188,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     # A query photo gone from disk: the page says so instead of failing.
     gone = Path(min(stored.outcomes, key=lambda o: o.error_m or 1e9).photo)
     gone.unlink()
-    again = cli(db_url, data, "report", str(run_id), "--out", str(out), "--json")
+    again = cli(db_url, data, "report", str(run_id), "-o", str(out), "--json")
     assert again.exit_code == 0, again.output
     answer = json.loads(again.stdout)
     assert answer["path"] == str(index)
@@ -201,7 +201,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
 
 
 def test_unknown_run_is_one_line(db_url: URL, tmp_path: Path) -> None:
-    result = cli(db_url, tmp_path, "report", "99", "--out", str(tmp_path / "r"))
+    result = cli(db_url, tmp_path, "report", "99", "-o", str(tmp_path / "r"))
     assert result.exit_code == 2
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and "no evaluation run 99" in lines[0], result.output

@@ -66,7 +66,7 @@ def test_schemes_on_lund(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     with engine.connect() as conn:
         dyn_id = conn.execute(text("SELECT current_cell_set(id) FROM collections")).scalar_one()
     queries = _query_csv(tmp_path, 4)
-    args = ["evaluate", "-c", "lund", "--queries", str(queries), "--k", "1,5"]
+    args = ["evaluate", "-c", "lund", "--queries", str(queries), "-k", "1,5"]
     result = cli(db_url, tmp_path, *args, "--schemes", "dynamic,fixed,single", "--json")
     assert result.exit_code == 0, result.output
     runs = json.loads(result.stdout)

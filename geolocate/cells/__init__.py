@@ -13,7 +13,7 @@ from geolocate.cells.export import export
 from geolocate.cells.fixed import FixedOptions, build_fixed
 from geolocate.cells.plots import write_plots
 from geolocate.cells.splitter import DynamicOptions, build_dynamic
-from geolocate.cells.stats import cell_stats, union_area
+from geolocate.cells.stats import cell_stats, histogram_lines, union_area
 from geolocate.cells.update import update
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "build_fixed",
     "cell_stats",
     "export",
+    "histogram_lines",
     "union_area",
     "update",
     "write_plots",

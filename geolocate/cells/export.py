@@ -1,10 +1,15 @@
-"""Export a cell set: GeoJSON polygons (for QGIS) or plain centre/radius records."""
+"""Export a cell set: GeoJSON polygons (for QGIS) or plain centre/radius records.
+
+The GeoJSON follows RFC 7946: WGS84 longitude, latitude; exterior rings counter-clockwise
+(§3.1.6: PostGIS buffers come out clockwise, so they are turned); no ``crs`` member.
+"""
 
 import json
 from typing import Any
 
 from sqlalchemy import Engine
 
+from geolocate import jsonio
 from geolocate.catalogue import cellsets
 from geolocate.catalogue.sql import driver
 from geolocate.cells.stats import resolve
@@ -26,8 +31,8 @@ def export(engine: Engine, fmt: str, collection: str | None = None) -> str:
                 "SELECT cl.id, cl.depth, cl.orientation, ST_X(cl.centre), ST_Y(cl.centre), "
                 "ST_Y(ST_Transform(cl.centre, 4326)), ST_X(ST_Transform(cl.centre, 4326)), "
                 "cl.radius_m, cl.n_images, cl.n_features, cl.over_limit, "
-                "ST_AsGeoJSON(ST_Transform(ST_Buffer(cl.centre, cl.radius_m, 'quad_segs=16'), "
-                "4326), 7) "
+                "ST_AsGeoJSON(ST_ForcePolygonCCW(ST_Transform("
+                "ST_Buffer(cl.centre, cl.radius_m, 'quad_segs=16'), 4326)), 7) "
                 "FROM cell_set_cells sc JOIN cells cl ON cl.id = sc.cell_id WHERE sc.set_id = %s "
                 "ORDER BY cl.id",
                 (current.id,),
@@ -55,9 +60,9 @@ def export(engine: Engine, fmt: str, collection: str | None = None) -> str:
         for r in rows
     ]
     if fmt == "json":
-        return json.dumps(records, indent=1)
+        return jsonio.dumps(records, indent=1)
     features = [
         {"type": "Feature", "geometry": json.loads(r[11]), "properties": rec}
         for r, rec in zip(rows, records, strict=True)
     ]
-    return json.dumps({"type": "FeatureCollection", "features": features})
+    return jsonio.dumps({"type": "FeatureCollection", "features": features})

@@ -17,7 +17,6 @@ from sqlalchemy import Engine
 from geolocate.catalogue import cellsets, collections
 from geolocate.catalogue.collections import Collection
 from geolocate.catalogue.sql import DB, driver
-from geolocate.errors import CellSetMissing, ConfigError
 
 TWO_PI = 2.0 * math.pi
 
@@ -106,23 +105,8 @@ class CellRow:
 
 
 def resolve(conn: DB, collection: str | None) -> Collection:
-    """The named collection, or the only one that has cells."""
-    if collection is not None:
-        return collections.require(conn, collection)
-    names = [
-        str(r[0])
-        for r in driver(conn).execute(
-            "SELECT DISTINCT c.name FROM cell_sets s JOIN collections c ON c.id = s.collection_id "
-            "ORDER BY 1"
-        )
-    ]
-    if not names:
-        raise CellSetMissing("no collection has cells yet", step="cells build")
-    if len(names) > 1:
-        raise ConfigError(
-            f"several collections have cells ({', '.join(names)}): name the collection"
-        )
-    return collections.require(conn, names[0])
+    """The named collection, or the catalogue's only one (the rule of every command)."""
+    return collections.require(conn, collection or collections.default_name(conn))
 
 
 def cells_of(conn: DB, set_id: int) -> list[CellRow]:
@@ -157,8 +141,6 @@ def summarize(cells: list[CellRow]) -> dict[str, Any]:
     circles = [(c.x, c.y, c.radius_m) for c in cells]
     area_sum = float(np.sum(np.pi * radii**2))
     area_union = union_area(circles)
-    edges = np.histogram_bin_edges(sizes, bins=10)
-    counts, _ = np.histogram(sizes, bins=edges)
     return {
         "n_cells": len(cells),
         "radius_m": {
@@ -174,13 +156,37 @@ def summarize(cells: list[CellRow]) -> dict[str, Any]:
             "max": int(sizes.max()),
             "total_memberships": int(sizes.sum()),
         },
-        "size_histogram": {"edges": [float(e) for e in edges], "counts": counts.tolist()},
+        "size_histogram": size_histogram(sizes),
         "depths": _depths(cells),
         "over_limit": [c.id for c in cells if c.over_limit],
         "area_sum_km2": area_sum / 1e6,
         "area_union_km2": area_union / 1e6,
         "rho": area_sum / area_union if area_union > 0 else float("nan"),
     }
+
+
+def size_histogram(sizes: np.ndarray, bins: int = 10) -> dict[str, list[int]]:
+    """Counts of cells per size bin; ``edges`` are integers, bins half-open [lo, hi).
+
+    Sizes are whole numbers, so the bins are whole numbers wide: no two bins print alike,
+    and a bin one image wide is that one size.
+    """
+    lo, hi = int(sizes.min()), int(sizes.max())
+    width = max(1, math.ceil((hi - lo + 1) / bins))
+    edges = list(range(lo, hi + width + 1, width))
+    counts, _ = np.histogram(sizes, bins=edges)
+    return {"edges": edges, "counts": [int(c) for c in counts]}
+
+
+def histogram_lines(histogram: dict[str, list[int]], bar: int = 40) -> list[str]:
+    """The histogram of :func:`size_histogram` as text: a header, one line per bin."""
+    edges, counts = histogram["edges"], histogram["counts"]
+    most = max(counts, default=0) or 1
+    lines = [f"  {'images per cell':>19}  {'cells':>7}"]
+    for lo, hi, n in zip(edges, edges[1:], counts, strict=False):
+        span = f"{lo:,}" if hi - lo == 1 else f"{lo:,} .. {hi - 1:,}"
+        lines.append(f"  {span:>19}  {n:>7,}  {'#' * round(bar * n / most)}")
+    return lines
 
 
 def _depths(cells: list[CellRow]) -> dict[str, int]:

@@ -6,11 +6,11 @@ clean code version with the same parameters (same queries, cells, options, label
 reused instead of localizing again.
 """
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from geolocate import jsonio
 from geolocate.catalogue import cellsets, collections
 from geolocate.errors import ConfigError, InvalidOption, RejectedItem
 from geolocate.evaluate import plots, runs
@@ -40,6 +40,7 @@ def run_evaluation(
     label: str | None = None,
     out_dir: Path | None = None,
     plot_dir: Path | None = None,
+    with_plots: bool = False,
     extra_params: dict[str, Any] | None = None,
     source: str | None = None,
     skipped: list[RejectedItem] | None = None,
@@ -48,7 +49,8 @@ def run_evaluation(
     """Evaluate, store the run, write ``queries.csv`` and ``summary.json`` (and plots).
 
     ``queries`` is a folder or CSV (read with :func:`load_queries`), or cases already read
-    (then ``source`` names where from and ``skipped`` lists what could not be used).
+    (then ``source`` names where from and ``skipped`` lists what could not be used). The
+    PNGs go into ``plot_dir``, or with ``with_plots`` into the run's folder.
     """
     options.validate()
     skipped = list(skipped or [])
@@ -88,7 +90,8 @@ def run_evaluation(
             )
             folder = Path(stored.out_dir) if stored.out_dir else _default_out(ws, stored.id)
             files = [folder / "queries.csv", folder / "summary.json"]
-            files += _plots(evaluation, options, label, plot_dir)
+            plots_into = plot_dir or (folder if with_plots else None)
+            files += _plots(evaluation, options, label, plots_into)
             return EvaluationJob(stored.id, evaluation, folder, files, skipped, reused=True)
     evaluation = evaluate(ws, cases, options, progress)
     if evaluation.ablation is not None:
@@ -103,7 +106,7 @@ def run_evaluation(
                 {"run": run_id, "label": label, "params": params, **evaluation.summary.as_dict()},
             ),
         ]
-        files += _plots(evaluation, options, label, plot_dir)
+        files += _plots(evaluation, options, label, plot_dir or (folder if with_plots else None))
         runs.set_out_dir(conn, run_id, folder)
     return EvaluationJob(run_id, evaluation, folder, files, skipped)
 
@@ -126,7 +129,7 @@ def _plots(
     if plot_dir is None:
         return []
     return plots.write_plots(
-        {label or options.prior_label: evaluation.outcomes},
+        {label or plots.prior_legend(options.prior_label): evaluation.outcomes},
         options.within_m,
         max(options.ks),
         plot_dir,
@@ -136,7 +139,7 @@ def _plots(
 def _write_json(path: Path, data: dict[str, Any]) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(data, indent=1) + "\n")
+        path.write_text(jsonio.dumps(data, indent=1) + "\n")
     except OSError as exc:
         raise ConfigError(f"cannot write {path} ({exc.strerror}): choose another folder") from None
     return path

@@ -30,7 +30,7 @@ from geolocate.evaluate import plots, runs
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, summary_rows
 from geolocate.features.image import DEFAULT_MAX_SIDE
-from geolocate.query.draw import draw_pairs
+from geolocate.query.draw import draw_pairs, match_label
 
 DEFAULT_EXAMPLES = 3
 DRAWING_WIDTH = 1000  # px; drawings are shrunk to this before embedding (~0.4 MB each)
@@ -157,8 +157,9 @@ def draw_top_match(outcome: Outcome, max_side: int, target: Path) -> Path:
     """The query beside its top result, with the stored inlier pairs, as a PNG."""
     top = outcome.results[0]
     pairs = np.asarray(outcome.top_match or [], dtype=float).reshape(-1, 4)
-    label = f"#1: {top.score} inliers / {top.votes} votes, {top.distance_m:.0f} m from truth"
-    return draw_pairs(Path(outcome.photo), Path(top.path), pairs, label, target, max_side)
+    title = f"top result: {top.score} RANSAC inliers of {top.votes} votes"
+    return draw_pairs(Path(outcome.photo), Path(top.path), pairs, title, target, max_side,
+                      match_label=match_label(Path(top.path), 1, top.distance_m))  # fmt: skip
 
 
 def _data_uri(png: bytes) -> str:

@@ -19,6 +19,7 @@ from geolocate.features.sift import extract
 from geolocate.index import build as index_build
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import CorruptIndex, IndexParams, LoadedIndex
+from geolocate.query import notes as prior_notes
 from geolocate.query.match import CellStats, ImageMatch, MatchParams, match_cell
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
 from geolocate.query.prior import Prior
@@ -51,6 +52,18 @@ class QueryResult:
     # ablation re-ranks (single cell, votes only, no post-filter) without matching again.
     per_cell: dict[int, list[ImageMatch]] = field(default_factory=dict)
     places: dict[int, Place] = field(default_factory=dict)
+
+    def __repr__(self) -> str:  # the arrays it holds would print for pages
+        est = self.estimate
+        where = "no estimate" if est.lat is None else f"{est.lat:.6f}, {est.lon:.6f}"
+        top = self.ranked[0] if self.ranked else None
+        best = f", best {Path(top.place.path).name} ({top.inliers} inliers)" if top else ""
+        return (
+            f"<QueryResult {Path(self.photo).name}: {where}, confidence {est.confidence:.2f}"
+            f"{'' if est.known else ' (unknown)'}; {len(self.ranked)} results{best}; "
+            f"{len(self.cells)} cells searched in {self.timings.get('total', 0.0):.2f} s"
+            f"{f'; {len(self.notes)} notes' if self.notes else ''}>"
+        )
 
     def as_dict(self, explain: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -128,6 +141,7 @@ class Localizer:
                     step="index build",
                     collection=ws.collection,
                 )
+            self.extent = collections.extent(conn, self.collection)
         self.cell_set_id = cell_set.id
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
@@ -151,11 +165,11 @@ class Localizer:
                 f"{len(missing)} of {len(cells) + len(missing)} cells to search have no index "
                 f"and were not searched ({shown}): build them with `geolocate index build`"
             )
-        elif not cells:
-            notes.append(
-                f"the prior ({prior.describe() if prior else ''}) covers no cell of "
-                f"collection {self.collection.name!r}: no result"
-            )
+        elif not cells and prior is not None:
+            with self.engine.connect() as conn:
+                notes.append(prior_notes.no_cell(conn, self.cell_set_id, self.ws.collection, prior))
+        if warning := prior_notes.swapped(prior, self.extent, self.ws.collection):
+            notes.append(warning)
 
         per_cell: dict[int, list[ImageMatch]] = {}
         stats: dict[int, CellStats] = {}

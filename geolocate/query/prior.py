@@ -53,13 +53,19 @@ def circle_at(lat: float, lon: float, radius_m: float) -> Prior:
     return Prior(point, radius_m, f"within {radius_m:g} m of {lat:.6f},{lon:.6f}")
 
 
+BBOX_FORM = (
+    "WEST,SOUTH,EAST,NORTH, longitude first (e.g. 13.18,55.69,13.21,55.71), while a circle "
+    "prior is LAT,LON,RADIUS_M, latitude first"
+)
+
+
 def bbox(text: str) -> Prior:
     """``WEST,SOUTH,EAST,NORTH`` in degrees."""
-    w, s, e, n = _numbers(text, 4, "WEST,SOUTH,EAST,NORTH (e.g. 13.18,55.69,13.21,55.71)")
+    w, s, e, n = _numbers(text, 4, BBOX_FORM)
     _check(s, w, text)
     _check(n, e, text)
     if not (w < e and s < n):
-        raise ConfigError(f"prior box {text!r} needs WEST < EAST and SOUTH < NORTH")
+        raise ConfigError(f"prior box {text!r} needs WEST < EAST and SOUTH < NORTH: {BBOX_FORM}")
     ring = [[w, s], [e, s], [e, n], [w, n], [w, s]]
     return Prior(json.dumps({"type": "Polygon", "coordinates": [ring]}), 0.0, f"box {text}")
 
