@@ -17,8 +17,30 @@ to flags and exit codes, and prints results on stdout. Below everything: ``confi
 """
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from geolocate.api import Geolocate
 
 try:
     __version__ = version("geolocate")
 except PackageNotFoundError:  # running from a source tree that was never installed
     __version__ = "0.0.0+unknown"
+
+__all__ = ["__version__", "open"]
+
+
+def open(data_dir: "str | Path | None" = None, database_url: str | None = None) -> "Geolocate":
+    """A handle on the catalogue with the flow's operations as methods (``.ingest``,
+    ``.build_cells``, ``.build_indexes``, ``.localize``, ``.evaluate``, ``.collections``).
+
+    ``database_url``: else ``GEOLOCATE_DATABASE_URL``, else the embedded PostGIS in the data
+    folder (started and migrated on the spot). ``data_dir``: else ``GEOLOCATE_DATA_DIR``,
+    else a per-user folder. Imported here only when called, so ``import geolocate`` stays
+    cheap. See :mod:`geolocate.api`.
+    """
+    from geolocate.api import open_handle
+
+    return open_handle(data_dir, database_url)

@@ -23,6 +23,7 @@ from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.workspace import Workspace
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_SIGNATURE = b"\xff\xd8\xff"
 
 
 class Page(HTMLParser):
@@ -78,11 +79,11 @@ def parse(path: Path) -> Page:
     return page
 
 
-def decoded_png(src: str) -> np.ndarray:
-    prefix = "data:image/png;base64,"
+def decoded_png(src: str, mime: str = "image/png") -> np.ndarray:
+    prefix = f"data:{mime};base64,"
     assert src.startswith(prefix), src[:40]
     data = base64.b64decode(src[len(prefix) :], validate=True)
-    assert data.startswith(PNG_SIGNATURE)
+    assert data.startswith(PNG_SIGNATURE if mime == "image/png" else JPEG_SIGNATURE)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     assert image is not None and image.shape[0] > 50 and image.shape[1] > 50
     assert image.std() > 1  # not a blank canvas
@@ -149,7 +150,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     source = index.read_text(encoding="utf-8")
     # Nothing is fetched: no scripts, links or URLs outside the embedded images (whose
     # base64 text can spell "http" by chance).
-    text_only = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", source)
+    text_only = re.sub(r"data:image/(png|jpeg);base64,[A-Za-z0-9+/=]+", "", source)
     assert "<script" not in text_only and "<link" not in text_only and "http" not in text_only
     assert "a &lt;b&gt;" in source and "<b>" not in source  # the label is escaped
 
@@ -166,14 +167,28 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert values["precision@1"].startswith(f"{100 * p1:.1f}% [")
     assert "95% Wilson interval" in source
 
-    # Every image is an embedded, valid, non-empty PNG: three plots and six drawings.
+    # Every image is embedded, valid and not blank: three PNG plots, six JPEG drawings.
     sections = [s for s, _ in page.images]
     assert sections.count("Plots") == 3
     assert sections.count("Best queries") == 3
-    for _, src in page.images:
-        decoded_png(src)
-    drawing = decoded_png(next(src for s, src in page.images if s == "Best queries"))
+    for section, src in page.images:
+        decoded_png(src, "image/png" if section == "Plots" else "image/jpeg")
+    drawing = decoded_png(
+        next(src for s, src in page.images if s == "Best queries"), "image/jpeg"
+    )
     assert drawing.shape[1] > drawing.shape[0]  # query beside its match
+    # A phone shows it at its own width; 14 queries with six drawings weigh well under 1.5 MB
+    # (3.2 MB when the drawings were PNGs).
+    assert '<meta name="viewport" content="width=device-width, initial-scale=1">' in source
+    assert index.stat().st_size < 1_500_000, index.stat().st_size
+    # Plot captions say what the plot shows, not its file name.
+    plot_captions = [c for s, c in page.captions if s == "Plots"]
+    assert len(plot_captions) == 3 and not any(".png" in c for c in plot_captions)
+    assert plot_captions[0].startswith("Recall within 80 m against k")
+    # Parameters are rows of a table, nested settings flattened, no raw JSON.
+    params = {r[0]: r[1] for r in page.rows if len(r) == 2}
+    assert params["match.checks"] == "128" and params["ks"] == "1, 5, 10, 20, 50"
+    assert not any(v.startswith(("{", "[")) for v in params.values())
 
     # The per-query table has every query; the failed one is among the worst, with its reason.
     query_rows = [r for r in page.rows if len(r) == 9 and r[0].endswith(".jpg")]

@@ -53,6 +53,14 @@ class BuildReport:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def __repr__(self) -> str:
+        reused = ", reused" if self.reused else ""
+        return (
+            f"<BuildReport {self.collection!r}: {self.scheme} set version {self.version}, "
+            f"{self.n_cells} cells over {self.n_images} images, radius "
+            f"{self.min_radius_m:.0f}..{self.max_radius_m:.0f} m{reused}>"
+        )
+
 
 def already_built(
     ws: Workspace, scheme: str, params: dict[str, Any], purpose: str

@@ -173,7 +173,7 @@ def _draw(
     truth = _exif_position(path)
     truth_m = None if truth is None else metres(truth[0], truth[1], best.place.lat, best.place.lon)
     save_matches(path, result.query_xy, Path(best.place.path), best.match, target,
-                 localizer.max_side, truth_m=truth_m)  # fmt: skip
+                 localizer.max_side, truth_m=truth_m, truth="its GPS")  # fmt: skip
     return str(target)
 
 

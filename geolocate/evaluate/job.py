@@ -30,6 +30,15 @@ class EvaluationJob:
     skipped: list[RejectedItem] = field(default_factory=list)
     reused: bool = False  # a stored run answered: nothing was localized
 
+    def __repr__(self) -> str:  # the outcomes would print every query
+        s = self.evaluation.summary
+        at = ", ".join(f"@{k} {100 * v:.0f}%" for k, v in list(s.recall.items())[:3])
+        error = "" if s.error_median_m is None else f", median error {s.error_median_m:.1f} m"
+        return (
+            f"<EvaluationJob run {self.run_id}: {s.n_queries} queries, within "
+            f"{s.within_m:g} m {at}{error}{', reused' if self.reused else ''}; {self.out_dir}>"
+        )
+
 
 def run_evaluation(
     ws: Workspace,

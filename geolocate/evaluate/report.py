@@ -2,8 +2,9 @@
 
 The page holds the run's parameters, its summary (and ablation) tables, the plots, a table
 of every query, and the best and worst queries drawn beside their top result with the
-stored inlier pairs. Every image is embedded as a ``data:image/png`` URI and the only style
-is one inline ``<style>``, so ``index.html`` can be mailed or archived on its own.
+stored inlier pairs. Every image is embedded as a ``data:`` URI (plots as PNG, the photo
+drawings downscaled as JPEG, which keeps a 14-query page near 1 MB) and the only style is
+one inline ``<style>``, so ``index.html`` can be mailed or archived on its own.
 
 Everything comes from the catalogue (``evaluation_runs``, ``evaluation_queries``); the
 photos are read from disk only for the drawings, and a photo that has gone is named on
@@ -12,7 +13,6 @@ the page instead.
 
 import base64
 import html
-import json
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -33,16 +33,19 @@ from geolocate.features.image import DEFAULT_MAX_SIDE
 from geolocate.query.draw import draw_pairs, match_label
 
 DEFAULT_EXAMPLES = 3
-DRAWING_WIDTH = 1000  # px; drawings are shrunk to this before embedding (~0.4 MB each)
+DRAWING_WIDTH = 900  # px; drawings are shrunk to this before embedding
+JPEG_QUALITY = 82  # photos: ~80-120 kB a drawing (a PNG of the same was ~0.4 MB)
 
 STYLE = """
-body { font-family: sans-serif; margin: 2em auto; max-width: 1250px; color: #222; }
+body { font-family: sans-serif; color: #222;
+       margin: 2em auto; padding: 0 1.5em; max-width: 1250px; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 2em; }
 table { border-collapse: collapse; margin: 0.5em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.2em 0.6em; text-align: left; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
 tr.failed td { color: #a00; }
-img { max-width: 100%; border: 1px solid #ddd; }
+img { max-width: 100%; height: auto; border: 1px solid #ddd; }
+@media (max-width: 700px) { body { margin: 1em 0.5em; } table { font-size: 0.8em; } }
 .meta { color: #555; } .note { color: #a00; }
 figure { margin: 1em 0; } figcaption { font-size: 0.9em; color: #444; }
 """
@@ -147,10 +150,10 @@ def _drawing(outcome: Outcome, max_side: int, target: Path) -> tuple[str | None,
         f = DRAWING_WIDTH / image.shape[1]
         size = (DRAWING_WIDTH, max(1, round(image.shape[0] * f)))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
-        return None, "no drawing: PNG encoding failed"
-    return _data_uri(png.tobytes()), None
+        return None, "no drawing: JPEG encoding failed"
+    return _data_uri(jpeg.tobytes(), "image/jpeg"), None
 
 
 def draw_top_match(outcome: Outcome, max_side: int, target: Path) -> Path:
@@ -162,8 +165,8 @@ def draw_top_match(outcome: Outcome, max_side: int, target: Path) -> Path:
                       match_label=match_label(Path(top.path), 1, top.distance_m))  # fmt: skip
 
 
-def _data_uri(png: bytes) -> str:
-    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+def _data_uri(data: bytes, mime: str = "image/png") -> str:
+    return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
 
 
 def _e(value: object) -> str:
@@ -182,8 +185,32 @@ def _table(header: list[str], rows: list[list[str]], numeric_from: int = 1) -> s
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
-def _param(value: Any) -> str:
-    return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+def param_rows(params: dict[str, Any], prefix: str = "") -> list[list[str]]:
+    """The run's parameters as (name, value) rows: nested settings flattened to
+    ``match.checks``, lists joined, nothing shown as raw JSON."""
+    rows: list[list[str]] = []
+    for key in sorted(params):
+        value, name = params[key], f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            rows += param_rows(value, f"{name}.")
+        elif isinstance(value, (list, tuple)):
+            rows.append([name, ", ".join(map(str, value)) if value else "none"])
+        else:
+            rows.append([name, "-" if value is None else str(value)])
+    return rows
+
+
+def plot_caption(name: str, within_m: float) -> str:
+    """What a plot shows, in words (not its file name)."""
+    captions = {
+        "recall_at_k.png": f"Recall within {within_m:g} m against k: the share of all queries "
+        f"with a result within {within_m:g} m of the truth among their top k results.",
+        "precision_at_k.png": "Precision@k: the share of the queries with known true matches "
+        "that have one among their top k results.",
+        "coverage.png": f"Precision against coverage: as the confidence threshold falls, more "
+        f"queries are answered (x) and fewer of the answers lie within {within_m:g} m (y).",
+    }
+    return captions.get(name, name) + " Shaded: the 95% interval."
 
 
 def _opt(value: float | int | None, fmt: str) -> str:
@@ -251,6 +278,7 @@ def _page(
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{_e(title)}</title><style>{STYLE}</style></head><body>",
         f"<h1>{_e(title)}</h1>",
         '<p class="meta">'
@@ -261,7 +289,7 @@ def _page(
         )
         + "</p>",
         "<h2>Parameters</h2>",
-        _table(["parameter", "value"], [[k, _param(v)] for k, v in sorted(run.params.items())], 2),
+        _table(["parameter", "value"], param_rows(run.params), 2),
         "<h2>Summary</h2>",
         _table(["measure", "value"], [list(r) for r in summary_rows(s)]),
         f'<p class="meta">{_e(INTERVAL_NOTE)}; the plots shade the same intervals.</p>',
@@ -278,8 +306,8 @@ def _page(
     if figures:
         parts.append("<h2>Plots</h2>")
         parts += [
-            f'<figure><img src="{uri}" alt="{_e(name)}"><figcaption>{_e(name)}</figcaption>'
-            "</figure>"
+            f'<figure><img src="{uri}" alt="{_e(plot_caption(name, s.within_m))}">'
+            f"<figcaption>{_e(plot_caption(name, s.within_m))}</figcaption></figure>"
             for name, uri in figures
         ]
     parts += ["<h2>Queries</h2>", _query_rows(run)]

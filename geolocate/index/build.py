@@ -64,6 +64,12 @@ class BuildResult:
     n_features: int = 0
     seconds: float = 0.0
 
+    def __repr__(self) -> str:
+        return (
+            f"<BuildResult cell {self.cell_id}: {self.status} ({self.reason}), "
+            f"{self.n_features:,} features, {self.seconds:.2f} s>"
+        )
+
 
 def index_folder(data_dir: Path, collection_id: int) -> Path:
     return data_dir / "indexes" / f"collection-{collection_id}"

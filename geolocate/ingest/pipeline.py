@@ -110,8 +110,8 @@ class IngestSummary:
         failed = f", {len(self.failures)} failed" if self.failures else ""
         skipped = f", {self.skipped_rows} rows of other roles skipped" if self.skipped_rows else ""
         return (
-            f"IngestSummary({self.collection!r}: {self.ingested} ingested, {self.present} "
-            f"already present{failed}{skipped}, {self.features:,} features)"
+            f"<IngestSummary {self.collection!r}: {self.ingested} ingested, {self.present} "
+            f"already present{failed}{skipped}, {self.features:,} features>"
         )
 
 
