@@ -1,6 +1,7 @@
 """Connecting to the catalogue: the configured URL, or the embedded cluster."""
 
 import re
+import time
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import URL, make_url
@@ -11,6 +12,11 @@ from geolocate.embedded import EmbeddedCluster
 from geolocate.errors import ConfigError, DatabaseUnreachable
 
 CONNECT_TIMEOUT_S = 5
+# A server that is still starting refuses connections (or says so) for a few seconds: a
+# container's PostGIS after its health check, an embedded one just launched. Only these
+# answers are retried; a wrong password or an unknown host fails at once.
+CONNECT_RETRY_S = 5.0
+_STARTING = ("connection refused", "starting up", "not yet accepting connections")
 
 
 def cluster_for(settings: Settings) -> EmbeddedCluster:
@@ -75,17 +81,27 @@ def connect(settings: Settings, *, start: bool = True) -> Engine:
     return engine
 
 
-def check_reachable(engine: Engine) -> None:
-    """Raise DatabaseUnreachable with a one-line reason unless the database answers."""
-    try:
-        with engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except OperationalError as exc:
-        raise DatabaseUnreachable(
-            f"cannot reach PostgreSQL at {describe(engine.url)} ({_reason(exc)}): check "
-            "GEOLOCATE_DATABASE_URL or --database-url, and that the server is running; "
-            "unset it to use the embedded database"
-        ) from None
+def check_reachable(engine: Engine, retry_s: float = CONNECT_RETRY_S) -> None:
+    """Raise DatabaseUnreachable with a one-line reason unless the database answers; a
+    server that refuses because it is starting is asked again for ``retry_s`` seconds."""
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            with engine.connect() as conn:
+                conn.execute(text("SELECT 1"))
+            return
+        except OperationalError as exc:
+            reason = _reason(exc)
+            starting = any(s in reason.lower() for s in _STARTING)
+            if starting and time.monotonic() < deadline:
+                time.sleep(0.25)
+                continue
+            waited = f", still after {retry_s:g} s" if starting else ""
+            raise DatabaseUnreachable(
+                f"cannot reach PostgreSQL at {describe(engine.url)} ({reason}{waited}): check "
+                "GEOLOCATE_DATABASE_URL or --database-url, and that the server is running; "
+                "unset it to use the embedded database"
+            ) from None
 
 
 def _reason(exc: OperationalError) -> str:

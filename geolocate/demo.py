@@ -171,8 +171,8 @@ def _world(
             raise InvalidOption(
                 "data",
                 str(options.data),
-                "needs a manifest.csv with path,lat,lon,role (role db or query), like "
-                "../shared/data/lund",
+                "needs a manifest.csv with path,lat,lon,role (role db or query), as "
+                "`geolocate synth city` writes one",
             )
         with open(manifest, newline="") as handle:
             header = next(csv.reader(handle), [])

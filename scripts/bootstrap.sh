@@ -33,6 +33,13 @@ if [ ${#need[@]} -gt 0 ] || ! have_postgis; then
 fi
 # Debian's package starts a system cluster on port 5432; geolocate never uses it.
 
+# Optional, for one test only (the report page in a browser): GEOLOCATE_BROWSER_TESTS=1.
+if [ "${GEOLOCATE_BROWSER_TESTS:-0}" = 1 ] && ! command -v chromium >/dev/null; then
+    echo "installing chromium (GEOLOCATE_BROWSER_TESTS=1)..."
+    sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+        chromium || echo "chromium not installed: the browser test will be skipped" >&2
+fi
+
 stamp="$venv/.geolocate-installed"
 if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
     echo "creating the Python environment in $venv..."

@@ -1,10 +1,9 @@
 """`geolocate collections`: list the catalogue's collections, delete one with its files."""
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
 from geolocate import jsonio
 from geolocate.catalogue import collections
@@ -27,7 +26,8 @@ out = Console(highlight=False, soft_wrap=True)
 
 @app.command("list")
 def list_(ctx: typer.Context, as_json: AsJson = False) -> None:
-    """List every collection: images, features, failures, cells, indexes, runs, extent.
+    """List every collection: images, features, failures, cells, indexes, runs, extent
+    (west,south .. east,north).
 
     Example: geolocate collections list --json
     """
@@ -40,23 +40,19 @@ def list_(ctx: typer.Context, as_json: AsJson = False) -> None:
     if not found:
         out.print("no collections yet: `geolocate ingest PHOTOS -c NAME` creates one")
         return
-    table = Table("collection", "srid", "images", "ready", "failed", "features", "cells",
-                  "indexed", "runs", "extent (W,S,E,N)")  # fmt: skip
-    for c in found:
+    for c in found:  # one line each: readable at any width, and greppable
+        failed = c["n_failed"] + c["n_ingest_failures"]
         box = c["extent_wgs84"]
-        table.add_row(
-            c["name"],
-            str(c["srid"]),
-            f"{c['n_images']:,}",
-            f"{c['n_ready']:,}",
-            f"{c['n_failed'] + c['n_ingest_failures']:,}",
-            f"{c['n_features']:,}",
-            _cells(c),
-            f"{c['n_indexed_cells']:,}",
-            str(c["n_runs"]),
-            "-" if box is None else ",".join(f"{v:.5f}" for v in box),
+        out.print(
+            f"{c['name']}  EPSG:{c['srid']}  {plural(c['n_images'], 'image')} "
+            f"({c['n_ready']:,} ready{f', {failed:,} failed' if failed else ''}), "
+            f"{plural(c['n_features'], 'feature')}, {_cells(c)}, {plural(c['n_runs'], 'run')}"
+            + (
+                ""
+                if box is None
+                else f", extent {box[0]:.5f},{box[1]:.5f} .. {box[2]:.5f},{box[3]:.5f}"
+            )
         )
-    out.print(table)
 
 
 @app.command()
@@ -96,6 +92,10 @@ def _count(n: int, many: str) -> str:
     return plural(n, one, many)
 
 
-def _cells(c: dict[str, object]) -> str:
-    version = c["cell_set_version"]
-    return "-" if version is None else f"{c['n_cells']:,} (v{version})"
+def _cells(c: dict[str, Any]) -> str:
+    if c["cell_set_version"] is None:
+        return "no cells yet"
+    return (
+        f"{plural(c['n_cells'], 'cell')} (set version {c['cell_set_version']}, "
+        f"{c['n_indexed_cells']:,} indexed)"
+    )
