@@ -53,7 +53,7 @@ def one_line_error(result: object, code: int, *fragments: str) -> None:
             2,
             ["--spacing is wider", "would leave gaps"],
         ),
-        (["build", "-c", "full", "--scheme", "grid"], 2, ["'grid' is not one of 'dynamic', 'fixed'"]),
+        (["build", "-c", "full", "--scheme", "grid"], 2, ["'grid' is not one of 'dynamic'"]),
         (["build", "-c", "full", "--min-radius", "0"], 2, ["--min-radius must be"]),
         (["build", "-c", "full", "--count", "features"], 1, ["has features yet"]),
         (

@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 from flow import cli, prepared, runner
 from photos import copy_photos, shared_data
 from PIL import Image

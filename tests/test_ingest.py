@@ -300,7 +300,8 @@ def test_cli_exit_code_and_report_for_partial_failure(db_url: URL, tmp_path: Pat
     report = subprocess.run(
         _cli(db_url, data, "--report", "-c", "p"), capture_output=True, text=True
     )
-    assert report.returncode == 0 and "empty" in report.stdout and "1 failure stored" in report.stdout
+    assert report.returncode == 0 and "empty" in report.stdout
+    assert "1 failure stored" in report.stdout
     unknown = subprocess.run(
         _cli(db_url, data, "--report", "-c", "nope"), capture_output=True, text=True
     )

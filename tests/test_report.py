@@ -132,9 +132,8 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
         done = cli(db_url, data, *args)
         assert done.exit_code == 0, done.output
     queries = query_set(engine, tmp_path / "queries")
-    evaluated = cli(
-        db_url, data, "evaluate", "-c", "lund", "--queries", str(queries), "--label", "a <b>", "--json"
-    )
+    args = ["evaluate", "-c", "lund", "--queries", str(queries), "--label", "a <b>", "--json"]
+    evaluated = cli(db_url, data, *args)
     assert evaluated.exit_code == 0, evaluated.output
     run_id = json.loads(evaluated.stdout)["run"]
     with engine.connect() as conn:
@@ -173,9 +172,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert sections.count("Best queries") == 3
     for section, src in page.images:
         decoded_png(src, "image/png" if section == "Plots" else "image/jpeg")
-    drawing = decoded_png(
-        next(src for s, src in page.images if s == "Best queries"), "image/jpeg"
-    )
+    drawing = decoded_png(next(src for s, src in page.images if s == "Best queries"), "image/jpeg")
     assert drawing.shape[1] > drawing.shape[0]  # query beside its match
     # A phone shows it at its own width; 14 queries with six drawings weigh well under 1.5 MB
     # (3.2 MB when the drawings were PNGs).
