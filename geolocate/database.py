@@ -81,9 +81,11 @@ def connect(settings: Settings, *, start: bool = True) -> Engine:
     return engine
 
 
-def check_reachable(engine: Engine, retry_s: float = CONNECT_RETRY_S) -> None:
+def check_reachable(engine: Engine, retry_s: float | None = None) -> None:
     """Raise DatabaseUnreachable with a one-line reason unless the database answers; a
-    server that refuses because it is starting is asked again for ``retry_s`` seconds."""
+    server that refuses because it is starting is asked again for ``retry_s`` seconds
+    (default :data:`CONNECT_RETRY_S`)."""
+    retry_s = CONNECT_RETRY_S if retry_s is None else retry_s
     deadline = time.monotonic() + retry_s
     while True:
         try:

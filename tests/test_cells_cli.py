@@ -1,5 +1,6 @@
 """`geolocate cells` on the command line: bad input, stats, plots and export."""
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -97,10 +98,16 @@ def test_build_stats_plot_and_export(engine: Engine, db_url: URL, tmp_path: Path
 
     text = cells(db_url, "stats")
     assert text.exit_code == 0 and "rho = 1.2220" in text.output
+    # The size histogram has a header and whole-number bins, none printed twice.
+    lines = text.output.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.split() == HEADER)
+    spans = [line[:21].strip() for line in lines[header + 1 :] if not line.startswith("overlap")]
+    assert spans and len(spans) == len(set(spans)) and all(s[0].isdigit() for s in spans)
 
     geojson = cells(db_url, "export", "--format", "geojson", "-o", str(tmp_path / "c.geojson"))
     assert geojson.exit_code == 0, geojson.output
     fc = json.loads((tmp_path / "c.geojson").read_text())
+    assert_rfc7946(fc, lon=(14, 16), lat=(55, 57))
     assert fc["type"] == "FeatureCollection" and len(fc["features"]) == 4
     feature = fc["features"][0]
     assert feature["geometry"]["type"] == "Polygon"
@@ -111,6 +118,45 @@ def test_build_stats_plot_and_export(engine: Engine, db_url: URL, tmp_path: Path
     records = json.loads(cells(db_url, "export", "--format", "json").stdout)
     assert len(records) == 4 and records[0]["srid"] == 32633
     assert records[0]["radius_m"] == pytest.approx(stats["radius_m"]["min"])
+
+
+HEADER = ["images", "per", "cell", "cells"]
+
+
+def assert_rfc7946(fc: dict, lon: tuple[float, float], lat: tuple[float, float]) -> None:  # type: ignore[type-arg]
+    """What a validator checks of polygons (RFC 7946 3.1.6, 4): closed linear rings of at
+    least four positions, exterior rings counter-clockwise (positive signed area in lon/lat),
+    [longitude, latitude] order, no ``crs`` member anywhere."""
+    assert fc["type"] == "FeatureCollection" and "crs" not in fc
+    for feature in fc["features"]:
+        assert feature["type"] == "Feature" and "crs" not in feature
+        geometry = feature["geometry"]
+        assert geometry["type"] == "Polygon" and "crs" not in geometry
+        exterior, *holes = geometry["coordinates"]
+        assert holes == []
+        assert len(exterior) >= 4 and exterior[0] == exterior[-1]  # closed
+        assert all(len(p) == 2 for p in exterior)
+        xs, ys = [p[0] for p in exterior], [p[1] for p in exterior]
+        assert all(lon[0] < x < lon[1] for x in xs) and all(lat[0] < y < lat[1] for y in ys)
+        area = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in itertools.pairwise(exterior))
+        assert area > 0, "exterior ring must be counter-clockwise"
+
+
+def test_size_histogram_bins_are_whole_numbers() -> None:
+    import numpy as np
+
+    from geolocate.cells.stats import histogram_lines, size_histogram
+
+    few = size_histogram(np.array([3, 3, 4, 5, 5, 5]))
+    assert few == {"edges": [3, 4, 5, 6], "counts": [2, 1, 3]}
+    lines = histogram_lines(few)
+    assert lines[0].split() == HEADER
+    assert [line.split()[:2] for line in lines[1:]] == [["3", "2"], ["4", "1"], ["5", "3"]]
+    wide = size_histogram(np.array([1, 2, 50, 95, 96]))
+    assert wide["edges"][0] == 1 and wide["edges"][-1] > 96 and sum(wide["counts"]) == 5
+    assert len(set(np.diff(wide["edges"]))) == 1  # equal, whole-number widths
+    spans = [line[:21].strip() for line in histogram_lines(wide)[1:]]
+    assert spans[0] == "1 .. 10" and len(set(spans)) == len(spans)
 
 
 def test_update_and_fixed_from_the_cli(engine: Engine, db_url: URL) -> None:

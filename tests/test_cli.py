@@ -207,3 +207,143 @@ def test_a_missing_collection_is_one_error_from_every_command(
     )
     assert result.exit_code == 1, result.output
     assert result.output == "error: collection 'nope' does not exist (known: city, lund)\n"
+
+
+# -- one meaning per letter, help, ranges, choices, old spellings
+
+
+def options_of(path: list[str]) -> list:  # type: ignore[type-arg]
+    command = typer.main.get_command(app)
+    for name in path:
+        command = command.commands[name]  # type: ignore[attr-defined]
+    return [p for p in command.params if p.param_type_name == "option"]
+
+
+LONG_COMMANDS = [
+    ["ingest"], ["features", "extract"], ["cells", "build"], ["cells", "update"],
+    ["index", "build"], ["query"], ["evaluate"], ["demo"], ["synth", "city"],
+    ["synth", "positions"],
+]  # fmt: skip
+
+
+def test_no_short_flag_means_two_things() -> None:
+    meanings: dict[str, set[str]] = {}
+    for path in command_paths():
+        try:
+            params = options_of(path)
+        except AttributeError:  # a group
+            continue
+        for param in params:
+            longs = sorted(o for o in param.opts if o.startswith("--"))
+            for short in (o for o in param.opts if not o.startswith("--")):
+                meanings.setdefault(short, set()).add(longs[0] if longs else param.name)
+    assert {s: m for s, m in meanings.items() if len(m) > 1} == {}
+    assert meanings["-o"] == {"--output"} and meanings["-q"] == {"--quiet"}
+    assert meanings["-j"] == {"--workers"} and meanings["-c"] == {"--collection"}
+    assert meanings["-k"] == {"--top-k"} and meanings["-v"] == {"--verbose"}
+
+
+@pytest.mark.parametrize("path", LONG_COMMANDS, ids=" ".join)
+def test_every_long_command_has_quiet_and_verbose(path: list[str]) -> None:
+    flags = {o for p in options_of(path) for o in p.opts}
+    assert {"-q", "--quiet", "-v", "--verbose"} <= flags
+
+
+def test_the_collection_option_is_the_same_everywhere() -> None:
+    for path in command_paths():
+        try:
+            params = options_of(path)
+        except AttributeError:
+            continue
+        for param in params:
+            if "--collection" in param.opts:
+                assert param.opts == ["--collection", "-c"] and not param.required, path
+                assert param.default is None, path  # the catalogue's only collection
+
+
+@pytest.mark.parametrize(
+    ("path", "listed"),
+    [
+        (["cells", "build"], ["dynamic", "fixed", "images", "features"]),
+        (["cells", "export"], ["geojson", "json"]),
+        (["ingest"], ["all", "db", "query"]),
+    ],
+)
+def test_choices_are_listed_in_help(path: list[str], listed: list[str]) -> None:
+    shown = run(*path, "--help").output
+    for choice in listed:
+        assert choice in shown
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["evaluate", "--within", "-5"], "'--within'"),
+        (["evaluate", "--min-confidence", "7"], "'--min-confidence'"),
+        (["query", "x.jpg", "--top-k", "0"], "'--top-k'"),
+        (["index", "build", "-j", "-1"], "'--workers' / '-j'"),
+        (["cells", "build", "--connections", "0"], "'--connections'"),
+    ],
+)
+def test_numbers_are_range_checked_on_one_line(args: list[str], needle: str) -> None:
+    result = run(*args)
+    assert result.exit_code == 2
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: Invalid value for " + needle)
+    assert lines[0].endswith("-h` lists the options)")
+
+
+def test_old_spellings_are_rewritten_with_one_warning(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from geolocate.cli.deprecated import rewrite
+
+    assert rewrite("evaluate", ["-q", "photos/", "--k=1,5", "--out", "o", "--", "--k"]) == [
+        "--queries", "photos/", "--top-k=1,5", "--output", "o", "--", "--k"
+    ]  # fmt: skip
+    assert rewrite("evaluate", ["-q", "--compare", "3", "4"]) == ["-q", "--compare", "3", "4"]
+    assert rewrite("cells build", ["--workers", "3"]) == ["--connections", "3"]
+    assert rewrite("ingest", ["-q", "photos/"]) == ["-q", "photos/"]  # -q was always --quiet
+    warned = capsys.readouterr().err
+    assert "warning: --k is deprecated and goes in the next release: use --top-k" in warned
+    assert "warning: --workers is deprecated" in warned and "use --connections" in warned
+
+
+def test_json_floats_are_rounded_and_never_nan() -> None:
+    from geolocate import jsonio
+
+    assert jsonio.dumps({"a": 8.222000000000001, "b": [0.1 + 0.2, float("nan")]}) == (
+        '{"a": 8.222, "b": [0.3, null]}'
+    )
+    assert json.loads(jsonio.dumps(55.6981667)) == 55.6981667  # coordinates keep every digit
+
+
+def test_counts_read_as_words() -> None:
+    from geolocate.words import plural
+
+    assert [plural(n, "cell") for n in (0, 1, 2, 1500)] == [
+        "0 cells", "1 cell", "2 cells", "1,500 cells"
+    ]  # fmt: skip
+    assert plural(1, "query", "queries") == "1 query" and plural(3, "query", "queries").endswith(
+        "queries"
+    )
+
+
+def test_import_geolocate_stays_cheap() -> None:
+    probe = (
+        "import sys, geolocate; assert callable(geolocate.open); "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & "
+        "{'sqlalchemy', 'numpy', 'cv2', 'typer', 'pydantic', 'psycopg', 'matplotlib'}))"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_status_shows_the_libpq_url(db_url: URL) -> None:
+    result = run("--database-url", url_arg(db_url), "db", "status", "--json")
+    assert result.exit_code == 0, result.output
+    shown = json.loads(result.stdout)["url"]
+    assert shown.startswith("postgresql://") and "+psycopg" not in shown
+    with psycopg.connect(shown) as conn:  # what psql would be given
+        assert conn.execute("SELECT 1").fetchone() == (1,)
