@@ -9,28 +9,19 @@ a second and leaves no state behind.
 
 import os
 import shutil
-import tempfile
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-import psycopg
 import pytest
+from pgtools import admin, create_database, database_url, drop_database, short_tmpdir
 from sqlalchemy import Engine
 from sqlalchemy.engine import URL
 
 from geolocate import schema
-from geolocate.database import make_engine, parse_url
-from geolocate.embedded import DB_USER, EmbeddedCluster
+from geolocate.database import make_engine
+from geolocate.embedded import EmbeddedCluster
 
 TEMPLATE_DB = "geolocate_template"
-
-
-def short_tmpdir(prefix: str) -> Path:
-    """A short folder under /tmp that the server account can enter (sockets need short paths)."""
-    path = Path(tempfile.mkdtemp(prefix=prefix, dir="/tmp"))
-    path.chmod(0o755)
-    return path
 
 
 @pytest.fixture(autouse=True)
@@ -51,29 +42,6 @@ def pg_cluster() -> Iterator[EmbeddedCluster]:
     finally:
         cluster.stop()
         shutil.rmtree(root, ignore_errors=True)
-
-
-def admin(cluster: EmbeddedCluster) -> psycopg.Connection:
-    st = cluster.status()
-    return psycopg.connect(
-        host=str(st.socket_dir), port=st.port, user=DB_USER, dbname="postgres", autocommit=True
-    )
-
-
-def database_url(cluster: EmbeddedCluster, dbname: str) -> URL:
-    return parse_url(cluster.url()).set(database=dbname)
-
-
-def create_database(cluster: EmbeddedCluster, *, template: str | None = None) -> str:
-    name = "t_" + uuid.uuid4().hex[:12]
-    with admin(cluster) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"' + (f' TEMPLATE "{template}"' if template else ""))
-    return name
-
-
-def drop_database(cluster: EmbeddedCluster, name: str) -> None:
-    with admin(cluster) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 @pytest.fixture(scope="session")

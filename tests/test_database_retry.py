@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import short_tmpdir
+from pgtools import short_tmpdir
 from sqlalchemy.engine import make_url
 
 from geolocate import database

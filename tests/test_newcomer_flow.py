@@ -3,6 +3,7 @@ deprecated spellings. One catalogue for the module (ingest, cells, indexes take 
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -10,8 +11,8 @@ from pathlib import Path
 
 import cv2
 import pytest
-from conftest import create_database, database_url, drop_database, short_tmpdir
 from flow import cli, prepared
+from pgtools import create_database, database_url, drop_database, short_tmpdir
 from photos import manifest, photo, shared_data
 from sqlalchemy import Engine
 from sqlalchemy.engine import URL
@@ -34,6 +35,7 @@ def lund(pg_cluster: EmbeddedCluster, template_db: str) -> Iterator[Lund]:
     finally:
         engine.dispose()
         drop_database(pg_cluster, name)
+        shutil.rmtree(data, ignore_errors=True)
 
 
 def geolocate(url: URL, data: Path, *args: str, stdout: object = None) -> "Completed":
