@@ -31,6 +31,7 @@ from geolocate.index.build import IndexOptions, build_indexes
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.parallel import workers_or_all
 from geolocate.progress import Progress, note, silent
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 
@@ -93,7 +94,7 @@ def run_demo(ws: Workspace, options: DemoOptions, progress: Progress = silent) -
     )
     if summary.failures:
         reasons = ", ".join(f"{n} {r}" for r, n in summary.failed_by_reason.items())
-        note(progress, f"  skipped {len(summary.failures)} photos ({reasons})")
+        note(progress, f"  skipped {plural(len(summary.failures), 'photo')} ({reasons})")
     if summary.ingested == 0 and not summary.failures:
         reused.append("ingest")
     lap("ingest")
@@ -101,14 +102,14 @@ def run_demo(ws: Workspace, options: DemoOptions, progress: Progress = silent) -
     with ws.engine.connect() as conn:
         n_ready = collections.image_counts(conn, ws.require())["n_ready"]
     n_max = options.n_max or max(6, n_ready // 10)
-    note(progress, f"[3/6] cells: {n_ready} images, n_max {n_max}")
+    note(progress, f"[3/6] cells: {plural(n_ready, 'image')}, n_max {n_max}")
     cells = build_dynamic(ws, DynamicOptions(n_max=n_max, connections=workers), progress)
     if cells.reused:
         reused.append("cells")
     else:
         note(
             progress,
-            f"  {cells.n_cells} cells, radius {cells.min_radius_m:.0f}"
+            f"  {plural(cells.n_cells, 'cell')}, radius {cells.min_radius_m:.0f}"
             f" to {cells.max_radius_m:.0f} m",
         )
     lap("cells")

@@ -4,6 +4,7 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
 from flow import cli
 from photos import shared_data
 from PIL import Image
@@ -45,7 +46,7 @@ def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path
     assert len(known) == summary["n_with_matches"] >= 10
     for k in summary["ks"]:
         found = sum("1" in r["top_is_match"].split(";")[:k] for r in known)
-        assert summary["precision"][str(k)] == found / len(known)
+        assert summary["precision"][str(k)] == pytest.approx(found / len(known), rel=1e-14)
     assert summary["precision"]["50"] > 0.3, "the small city should localize some queries"
 
     before = counts(engine)
@@ -53,6 +54,12 @@ def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path
     assert again.exit_code == 0, again.output
     assert {"world", "ingest", "cells", "indexes"} <= set(json.loads(again.stdout)["reused"])
     assert counts(engine) == before
+    # In text, the files are named where they are under the output folder.
+    text_run = cli(db_url, tmp_path, "demo", "--small", "-o", str(out), "-q")
+    assert text_run.exit_code == 0, text_run.output
+    listed = [line.strip() for line in text_run.stdout.splitlines() if line.startswith("  ")]
+    assert "report/index.html" in listed and "cell_map.png" in listed
+    assert all((out / name).is_file() for name in listed)
 
 
 def test_demo_on_a_folder_of_real_photos(engine: Engine, db_url: URL, tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from geolocate.cells import sets
 from geolocate.cells.points import Scratch, drop_stale_scratch, scratch
 from geolocate.errors import EmptyCollection
 from geolocate.progress import Progress, note
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 
@@ -57,7 +58,7 @@ class BuildReport:
         reused = ", reused" if self.reused else ""
         return (
             f"<BuildReport {self.collection!r}: {self.scheme} set version {self.version}, "
-            f"{self.n_cells} cells over {self.n_images} images, radius "
+            f"{plural(self.n_cells, 'cell')} over {plural(self.n_images, 'image')}, radius "
             f"{self.min_radius_m:.0f}..{self.max_radius_m:.0f} m{reused}>"
         )
 

@@ -19,6 +19,7 @@ from geolocate.catalogue.collections import USABLE, Collection
 from geolocate.catalogue.sql import DB, driver, one
 from geolocate.cells.stats import CellRow, cells_of, resolve
 from geolocate.errors import ConfigError
+from geolocate.words import plural
 
 BINS = 600
 MAX_DOTS = 20_000  # more image positions than this are drawn as a density raster
@@ -137,7 +138,7 @@ def _histogram(cells: list[CellRow], path: Path, title: str) -> Path:
     _integer_ticks(ax)
     ax.set_xlabel("images per cell")
     ax.set_ylabel("cells")
-    ax.set_title(f"{title}: cell sizes ({len(cells)} cells)")
+    ax.set_title(f"{title}: cell sizes ({plural(len(cells), 'cell')})")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -182,7 +183,7 @@ def _map(
     ax.set_xlabel(f"{frame.unit} east of the centre (EPSG:{frame.srid})")
     ax.set_ylabel(f"{frame.unit} north of the centre (EPSG:{frame.srid})")
     ax.set_title(
-        f"{title}: {len(cells)} circles over the image positions\n"
+        f"{title}: {plural(len(cells), 'circle')} over the image positions\n"
         f"centre {frame.lat:.5f}, {frame.lon:.5f} (lat, lon)",
         fontsize="medium",
     )
@@ -230,7 +231,8 @@ def write_size_histograms(
         ax.set_xlabel("images per cell")
         ax.set_ylabel("cells")
         biggest = max(values) if values else 0
-        ax.set_title(f"{name}\n{len(values)} cells, largest {biggest:,}", fontsize="medium")
+        counted = f"{plural(len(values), 'cell')}, largest {biggest:,}"
+        ax.set_title(f"{name}\n{counted}", fontsize="medium")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

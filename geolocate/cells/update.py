@@ -35,6 +35,7 @@ from geolocate.cells.points import Circle, ImagePoints, Workers, drop_stale_scra
 from geolocate.cells.points import scratch as make_scratch
 from geolocate.cells.splitter import split
 from geolocate.progress import Progress, note, silent
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 UNLIMITED = 2**31 - 2
@@ -185,7 +186,8 @@ def _fold_in(
         )
     note(
         progress,
-        f"{n_new:,} new images: {len(affected)} cells changed, {len(leaves)} cells written",
+        f"{plural(n_new, 'new image')}: {plural(len(affected), 'cell')} changed, "
+        f"{plural(len(leaves), 'cell')} written",
     )
     report = report_of(col.name, published, base_images + n_new, leaves, levels, seconds)
     report.n_cells = len(carried) + len(leaves)

@@ -24,10 +24,11 @@ from geolocate.cli.options import (
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
 from geolocate.database import open_catalogue
-from geolocate.errors import ConfigError
+from geolocate.errors import ConfigError, InvalidOption
 from geolocate.evaluate import paired, runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
+from geolocate.evaluate.schemes import SCHEMES
 from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, pct, side_by_side, summary_rows
 from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import workers_or_all
@@ -174,7 +175,6 @@ def evaluate(
         return
     if plot is not None:
         deprecated.warn("--plot DIR", "--plots (the PNGs go into --output)")
-    ws = Workspace.open(settings, collection)
     if queries is None:
         raise ConfigError("give --queries FOLDER|CSV (or --list, or --compare RUN RUN ...)")
     options = EvalOptions(
@@ -190,8 +190,12 @@ def evaluate(
             memory_budget=memory_budget_mb << 20,
         ),
     )
+    options.validate()  # bad options before the question of which collection
+    names = [s.strip() for s in (schemes or "").split(",") if s.strip()]
+    if schemes is not None and (not names or set(names) - set(SCHEMES)):
+        raise InvalidOption("schemes", schemes, f"must be some of {', '.join(SCHEMES)}")
+    ws = Workspace.open(settings, collection)
     if schemes is not None:
-        names = [s.strip() for s in schemes.split(",") if s.strip()]
         plot_dir = plot
         if with_plots and plot_dir is None:
             plot_dir = output or ws.data_dir / "evaluations" / f"schemes-{ws.collection}"

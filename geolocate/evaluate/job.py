@@ -18,6 +18,7 @@ from geolocate.evaluate.runner import EvalOptions, Evaluation, evaluate
 from geolocate.evaluate.truth import QueryCase, load_queries
 from geolocate.hashing import sha256_hex
 from geolocate.progress import Progress, note, silent
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 
@@ -35,7 +36,7 @@ class EvaluationJob:
         at = ", ".join(f"@{k} {100 * v:.0f}%" for k, v in list(s.recall.items())[:3])
         error = "" if s.error_median_m is None else f", median error {s.error_median_m:.1f} m"
         return (
-            f"<EvaluationJob run {self.run_id}: {s.n_queries} queries, within "
+            f"<EvaluationJob run {self.run_id}: {plural(s.n_queries, 'query', 'queries')}, within "
             f"{s.within_m:g} m {at}{error}{', reused' if self.reused else ''}; {self.out_dir}>"
         )
 

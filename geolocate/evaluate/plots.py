@@ -14,8 +14,15 @@ import numpy as np
 from geolocate.errors import ConfigError
 from geolocate.evaluate.intervals import wilson
 from geolocate.evaluate.metrics import Outcome, coverage_curve, precision_at, recall_at
+from geolocate.words import plural
 
 Y_TOP = 105
+
+
+def _queries(n: int) -> str:
+    return plural(n, "query", "queries")
+
+
 BAND_ALPHA = 0.18
 
 
@@ -91,7 +98,7 @@ def write_plots(
     for label, outcomes in runs.items():
         shares = [recall_at(outcomes, k, within_m) for k in ks]
         _curve(
-            ax, [float(k) for k in ks], shares, len(outcomes), f"{label}, {len(outcomes)} queries"
+            ax, [float(k) for k in ks], shares, len(outcomes), f"{label}, {_queries(len(outcomes))}"
         )
     k_axis(ax, max_k)
     _frame(
@@ -108,7 +115,7 @@ def write_plots(
         for label, outcomes in with_matches.items():
             n = sum(1 for o in outcomes if o.matches_known)
             shares = [precision_at(outcomes, k) or 0.0 for k in ks]
-            _curve(ax, [float(k) for k in ks], shares, n, f"{label}, {n} queries")
+            _curve(ax, [float(k) for k in ks], shares, n, f"{label}, {_queries(n)}")
         k_axis(ax, max_k)
         _frame(
             ax,
@@ -132,7 +139,7 @@ def write_plots(
             [100 * p for p in precision],
             marker="o",
             markersize=3,
-            label=f"{label}, {len(outcomes)} queries",
+            label=f"{label}, {_queries(len(outcomes))}",
         )
         bounds = [wilson(round(p * a), a) for p, a in zip(precision, answered, strict=True)]
         ax.fill_between(

@@ -23,6 +23,7 @@ from geolocate.query import notes as prior_notes
 from geolocate.query.match import CellStats, ImageMatch, MatchParams, match_cell
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
 from geolocate.query.prior import Prior
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 DEFAULT_MEMORY_BUDGET = 4 << 30
@@ -61,7 +62,7 @@ class QueryResult:
         return (
             f"<QueryResult {Path(self.photo).name}: {where}, confidence {est.confidence:.2f}"
             f"{'' if est.known else ' (unknown)'}; {len(self.ranked)} results{best}; "
-            f"{len(self.cells)} cells searched in {self.timings.get('total', 0.0):.2f} s"
+            f"{plural(len(self.cells), 'cell')} searched in {self.timings.get('total', 0.0):.2f} s"
             f"{f'; {len(self.notes)} notes' if self.notes else ''}>"
         )
 
