@@ -39,7 +39,7 @@ def demo(
     queries: Annotated[
         int, typer.Option("--queries", help="Synthetic queries.", min=1)
     ] = DemoOptions.queries,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the city and the priors.")] = (
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the city and the priors.", min=0)] = (
         DemoOptions.seed
     ),
     prior_m: Annotated[
