@@ -23,13 +23,14 @@ from geolocate.cli.options import (
 )
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
+from geolocate.cli.stored_runs import print_compare, print_list
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError, InvalidOption
-from geolocate.evaluate import paired, runs
+from geolocate.evaluate import runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.evaluate.schemes import SCHEMES
-from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, pct, side_by_side, summary_rows
+from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, summary_rows
 from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
@@ -163,7 +164,7 @@ def evaluate(
         engine = open_catalogue(settings)
         if list_runs:
             with engine.connect() as conn:
-                _print_list(runs.list_runs(conn, collection), as_json)
+                print_list(runs.list_runs(conn, collection), as_json)
             return
         if not compare or len(run_ids or []) < 2:
             raise ConfigError(
@@ -171,7 +172,7 @@ def evaluate(
                 "(`geolocate evaluate --list` shows them)"
             )
         with engine.connect() as conn:
-            _print_compare([runs.load(conn, r) for r in run_ids or []], as_json)
+            print_compare([runs.load(conn, r) for r in run_ids or []], as_json)
         return
     if plot is not None:
         deprecated.warn("--plot DIR", "--plots (the PNGs go into --output)")
@@ -278,88 +279,3 @@ def _print_job(job: EvaluationJob, as_json: bool) -> None:
         out.print(f"plot: {f}")
     if job.skipped:
         out.print(f"{plural(len(job.skipped), 'query', 'queries')} skipped (listed on stderr)")
-
-
-def _print_list(stored: list[runs.StoredRun], as_json: bool) -> None:
-    if as_json:
-        typer.echo(
-            jsonio.dumps(
-                [
-                    {
-                        "run": r.id,
-                        "collection": r.collection,
-                        "label": r.label,
-                        "created_at": r.created_at.isoformat(),
-                        "code_version": r.code_version,
-                        "params": r.params,
-                        **r.summary.as_dict(),
-                    }
-                    for r in stored
-                ]
-            )
-        )
-        return
-    if not stored:
-        out.print("no evaluation runs stored yet: run `geolocate evaluate --queries ...`")
-        return
-    table = Table("run", "when", "collection", "label", "prior", "queries", "@1", "@5", "error p50")
-    for r in stored:
-        s = r.summary
-        table.add_row(
-            str(r.id),
-            r.created_at.strftime("%Y-%m-%d %H:%M"),
-            r.collection,
-            r.label or "",
-            str(r.params.get("prior", "")),
-            str(r.n_queries),
-            pct(s.recall.get(1)),
-            pct(s.recall.get(5)),
-            "-" if s.error_median_m is None else f"{s.error_median_m:.1f} m",
-        )
-    out.print(table)
-
-
-def _print_compare(stored: list[runs.StoredRun], as_json: bool) -> None:
-    sides = [paired.Side(f"run {r.id}", r.outcomes, r.summary) for r in stored]
-    comparisons = paired.compare_all(sides)
-    if as_json:
-        against = {c.other: c.as_dict() for c in comparisons}
-        typer.echo(
-            jsonio.dumps(
-                [
-                    {
-                        "run": r.id,
-                        "params": r.params,
-                        **r.summary.as_dict(),
-                        **({"difference": against[s.name]} if s.name in against else {}),
-                    }
-                    for r, s in zip(stored, sides, strict=True)
-                ]
-            )
-        )
-        return
-    table = Table(
-        Column("measure", no_wrap=True),
-        *[f"run {r.id}" + (f" ({r.label})" if r.label else "") for r in stored],
-    )
-    # The query set's source is a parameter; "queries" below is the summary's count.
-    params = {"collection": None, "prior": "prior", "within_m": "within_m",
-              "query set": "queries", "code": None}  # fmt: skip
-    for name, key in params.items():
-        values = []
-        for r in stored:
-            if name == "collection":
-                values.append(r.collection)
-            elif name == "code":
-                values.append(r.code_version)
-            else:
-                values.append(str(r.params.get(key or name, "")))
-        table.add_row(name, *values)
-    rows = side_by_side([r.summary for r in stored])
-    for measure, values in rows:
-        table.add_row(measure, *values)
-    out.print(table)
-    out.print(INTERVAL_NOTE, markup=False)
-    out.print(paired.difference_table(comparisons, [m for m, _ in rows]))
-    for line in paired.difference_columns(comparisons)[2]:
-        out.print(f"note: {line}", markup=False)
