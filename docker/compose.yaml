@@ -1,8 +1,12 @@
 # geolocate against a PostGIS server, with a small Dask cluster (a scheduler, two workers)
 # that shares the data volume at the same path (/data) and reaches PostGIS over TCP.
-#   docker compose -f docker/compose.yaml up -d db scheduler worker-1 worker-2
-#   docker compose -f docker/compose.yaml run --rm geolocate db upgrade
-#   docker compose -f docker/compose.yaml run --rm geolocate index build -c lund --placement dkdt -m 4
+# From the repository root (compose.yaml there includes this file; or -f docker/compose.yaml):
+#   docker compose up                          # PostGIS, the cluster, then `geolocate db upgrade`
+#   docker compose run --rm geolocate ingest /photos -c mine
+#   docker compose run --rm geolocate index build -c mine --placement dkdt -m 4
+#   docker compose run --rm geolocate evaluate -c mine --queries /photos -o /output/run
+# /photos is ./photos of the repository root (read-only), /output is ./output; set
+# GEOLOCATE_PHOTOS and GEOLOCATE_OUTPUT to mount other folders.
 x-geolocate: &geolocate
   image: geolocate:local
   build:
@@ -11,8 +15,10 @@ x-geolocate: &geolocate
   environment: &env
     GEOLOCATE_DATABASE_URL: postgresql://geolocate:geolocate@db:5432/geolocate
     GEOLOCATE_DATA_DIR: /data
-  volumes:
+  volumes: &volumes
     - data:/data
+    - ${GEOLOCATE_PHOTOS:-../photos}:/photos:ro
+    - ${GEOLOCATE_OUTPUT:-../output}:/output
 
 services:
   db:
@@ -24,7 +30,9 @@ services:
     volumes:
       - pgdata:/var/lib/postgresql/data
     healthcheck:
-      test: ["CMD-SHELL", "pg_isready -U geolocate -d geolocate"]
+      # Over TCP: during the image's init phase the Unix socket answers while TCP is still
+      # closed (docker-library/postgres#146), and geolocate connects over TCP.
+      test: ["CMD-SHELL", "pg_isready -h 127.0.0.1 -U geolocate -d geolocate"]
       interval: 2s
       timeout: 3s
       retries: 30
@@ -55,6 +63,7 @@ services:
     environment:
       <<: *env
       GEOLOCATE_DASK_SCHEDULER: tcp://scheduler:8786
+    command: ["db", "upgrade"]  # what `up` runs; other commands: `run --rm geolocate ...`
     depends_on:
       db:
         condition: service_healthy

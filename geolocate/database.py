@@ -2,6 +2,7 @@
 
 import contextlib
 import re
+import time
 
 import psycopg
 from sqlalchemy import Engine, create_engine, event, text
@@ -14,6 +15,11 @@ from geolocate.embedded import EmbeddedCluster
 from geolocate.errors import ConfigError, DatabaseUnreachable, DataDirError
 
 CONNECT_TIMEOUT_S = 5
+# A server that is still starting refuses connections (or says so) for a few seconds: a
+# container's PostGIS after its health check, an embedded one just launched. Only these
+# answers are retried; a wrong password or an unknown host fails at once.
+CONNECT_RETRY_S = 5.0
+_STARTING = ("connection refused", "starting up", "not yet accepting connections")
 
 
 def cluster_for(settings: Settings) -> EmbeddedCluster:
@@ -78,17 +84,29 @@ def connect(settings: Settings, *, start: bool = True) -> Engine:
     return engine
 
 
-def check_reachable(engine: Engine) -> None:
-    """Raise DatabaseUnreachable with a one-line reason unless the database answers."""
-    try:
-        with engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except OperationalError as exc:
-        raise DatabaseUnreachable(
-            f"cannot reach PostgreSQL at {describe(engine.url)} ({_reason(exc)}): check "
-            "GEOLOCATE_DATABASE_URL or --database-url, and that the server is running; "
-            "unset it to use the embedded database"
-        ) from None
+def check_reachable(engine: Engine, retry_s: float | None = None) -> None:
+    """Raise DatabaseUnreachable with a one-line reason unless the database answers; a
+    server that refuses because it is starting is asked again for ``retry_s`` seconds
+    (default :data:`CONNECT_RETRY_S`)."""
+    retry_s = CONNECT_RETRY_S if retry_s is None else retry_s
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            with engine.connect() as conn:
+                conn.execute(text("SELECT 1"))
+            return
+        except OperationalError as exc:
+            reason = _reason(exc)
+            starting = any(s in reason.lower() for s in _STARTING)
+            if starting and time.monotonic() < deadline:
+                time.sleep(0.25)
+                continue
+            waited = f", still after {retry_s:g} s" if starting else ""
+            raise DatabaseUnreachable(
+                f"cannot reach PostgreSQL at {describe(engine.url)} ({reason}{waited}): check "
+                "GEOLOCATE_DATABASE_URL or --database-url, and that the server is running; "
+                "unset it to use the embedded database"
+            ) from None
 
 
 def _reason(exc: OperationalError) -> str:

@@ -131,3 +131,9 @@ class SchedulerUnreachable(ClusterError):
 
 class WorkerSetupError(ClusterError):
     """A Dask worker cannot see the data folder or the database; names the worker and what."""
+
+
+class CollectionBusy(GeolocateError):
+    """Another job (an ingest, a cell build, an index build) holds the collection's lock."""
+
+    exit_code = 3

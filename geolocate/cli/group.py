@@ -13,8 +13,10 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from sqlalchemy.exc import DBAPIError
+from typer._click.exceptions import NoArgsIsHelpError, UsageError
 from typer.core import TyperGroup
 
+from geolocate.cli import deprecated
 from geolocate.database import lost_connection
 from geolocate.errors import GeolocateError, InvalidOption, NotReady
 
@@ -29,7 +31,7 @@ class Group(TyperGroup):
     def resolve_command(self, ctx: Any, args: list[str]) -> Any:
         name, command, rest = super().resolve_command(ctx, args)
         ctx.meta[_LEAF] = command
-        return name, command, rest
+        return name, command, deprecated.rewrite(" ".join([*_path(ctx), name or ""]), rest)
 
     def invoke(self, ctx: Any) -> Any:
         if ctx.parent is not None:
@@ -47,11 +49,27 @@ class Group(TyperGroup):
                 raise
             _error(f"the database connection was lost: {reason}; re-run the command, it resumes")
             raise typer.Exit(1) from None
+        except UsageError as exc:  # a bad option value: one line too, exit code 2
+            if isinstance(exc, NoArgsIsHelpError):
+                raise
+            where = exc.ctx.command_path if exc.ctx is not None else ctx.command_path
+            line = exc.format_message().replace("Value error, ", "").rstrip(".")
+            _error(f"{line} (`{where} -h` lists the options)")
+            raise typer.Exit(exc.exit_code) from None
 
 
 def _error(line: str) -> None:
     # escape: a message may hold brackets ("[longitude, latitude]") that rich reads as markup
     err_console.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
+
+
+def _path(ctx: Any) -> list[str]:
+    """The subcommand names from below the root down to ``ctx`` ("cells" for cells build)."""
+    names = []
+    while ctx is not None and ctx.parent is not None:
+        names.append(ctx.info_name)
+        ctx = ctx.parent
+    return names[::-1]
 
 
 def message(exc: GeolocateError, command: Any) -> str:

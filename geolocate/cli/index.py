@@ -1,16 +1,16 @@
 """`geolocate index`: the per-cell FLANN indexes of a collection."""
 
-import json
 from typing import Annotated
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from geolocate import jsonio
 from geolocate.catalogue import cellsets, collections
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
-from geolocate.cli.options import Collection, Scheduler
+from geolocate.cli.options import AsJson, Collection, Quiet, Scheduler, Verbose, Workers
 from geolocate.cli.partitions import build_partitions, say_retries
 from geolocate.cli.progress import Reporter
 from geolocate.distributed.executor import executor_for
@@ -20,6 +20,7 @@ from geolocate.index.build import IndexOptions, build_indexes, set_params
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import Params, params_for
 from geolocate.parallel import workers_or_all
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -34,7 +35,7 @@ app = typer.Typer(
 @app.command("build")
 def build(
     ctx: typer.Context,
-    collection: Collection = "default",
+    collection: Collection = None,
     cells: Annotated[
         str, typer.Option("--cells", help="stale (default), all, or cell ids: 3,7,12")
     ] = "stale",
@@ -53,11 +54,10 @@ def build(
         int | None,
         typer.Option("--nprobe", help="faiss-ivfsq8: inverted lists probed (24).", min=1),
     ] = None,
-    workers: Annotated[
-        int, typer.Option("--workers", "-j", help="Cells built at once (0: all cores).", min=0)
-    ] = 1,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+    workers: Workers = 1,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+    verbose: Verbose = False,
     placement: Annotated[
         str, typer.Option("--placement", help="cells (one index per cell), ikdt or dkdt.")
     ] = "cells",
@@ -118,18 +118,23 @@ def build(
     params = _index_params(ws, backend, trees, nprobe)
     options = IndexOptions(which=which, params=params, workers=n_workers)
     _site, opened = executor_for(settings, scheduler, n_workers, ws.url, need_db=True)
-    with opened as executor, Reporter(quiet=quiet or as_json) as progress:
+    with opened as executor, Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         results = build_indexes(ws, options, progress, executor=executor)
         say_retries(executor)
     if as_json:
-        typer.echo(json.dumps([r.__dict__ for r in results]))
+        typer.echo(jsonio.dumps([r.__dict__ for r in results]))
         return
     table = Table(
-        "cell", "status", "reason", "features", "seconds", title=f"indexes of {collection}"
+        "cell",
+        "status",
+        "reason",
+        "features",
+        "seconds",
+        title=f"indexes of {ws.collection}: {plural(len(results), 'cell')}",
     )
     for r in results:
-        table.add_row(str(r.cell_id), r.status, r.reason, str(r.n_features), f"{r.seconds:.1f}")
-    out.print(table if results else f"all indexes of {collection!r} are up to date")
+        table.add_row(str(r.cell_id), r.status, r.reason, f"{r.n_features:,}", f"{r.seconds:.1f}")
+    out.print(table if results else f"all indexes of {ws.collection!r} are up to date")
 
 
 def _index_params(

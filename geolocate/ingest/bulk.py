@@ -33,7 +33,7 @@ from geolocate.catalogue import collections
 from geolocate.catalogue.collections import Collection
 from geolocate.errors import RejectedItem
 from geolocate.ingest import bulk_read, bulk_sql, catalogue
-from geolocate.ingest.sources import BadRow, Item, ManifestLayout
+from geolocate.ingest.sources import BadRow, Item, ManifestLayout, Tally
 from geolocate.ingest.worker import Failed, Scanned, scan_item
 
 CHUNK_BYTES = bulk_read.CHUNK_BYTES
@@ -74,11 +74,13 @@ def register_manifest(
     role: str | None = None,
     max_pixels: int,
     advance: Callable[[int], object] = lambda n: None,
+    tally: Tally | None = None,
 ) -> Outcome:
-    """Register the positions of every row of ``manifest`` in ``collection``."""
+    """Register the positions of every row of ``manifest`` in ``collection``; the rows
+    left out for their role are counted in ``tally``."""
     outcome = Outcome()
     with open(manifest, "rb") as handle:
-        layout, body_offset = bulk_read.header(handle, manifest, allow_outside, role)
+        layout, body_offset = bulk_read.header(handle, manifest, allow_outside, role, tally)
         with engine.begin() as conn:
             load = _Load(conn, layout, collection, srid, max_pixels, outcome)
             t = time.perf_counter()
@@ -171,6 +173,8 @@ class _Load:
             statement, params = bulk_sql.role_skip(staging, self.layout.role)
             cur.execute(statement, params)
             staged -= cur.rowcount
+            for (found,) in cur.fetchall():
+                self.layout.tally.skipped[found or "(empty)"] += 1
         cond, params = bulk_sql.accepted(staging, self.layout.role)
         cur.execute(
             sql.SQL(

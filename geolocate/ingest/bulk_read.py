@@ -17,7 +17,14 @@ from typing import BinaryIO
 import numpy as np
 
 from geolocate.errors import ConfigError
-from geolocate.ingest.sources import BadRow, Item, ManifestLayout, manifest_layout, manifest_row
+from geolocate.ingest.sources import (
+    BadRow,
+    Item,
+    ManifestLayout,
+    Tally,
+    manifest_layout,
+    manifest_row,
+)
 from geolocate.ingest.sources import manifest_rows as parsed_rows
 
 CHUNK_BYTES = 16 << 20  # per COPY: a chunk PostgreSQL refuses is read in Python alone
@@ -49,7 +56,11 @@ class Look:
 
 
 def header(
-    handle: BinaryIO, manifest: Path, allow_outside: bool, role: str | None
+    handle: BinaryIO,
+    manifest: Path,
+    allow_outside: bool,
+    role: str | None,
+    tally: Tally | None = None,
 ) -> tuple[ManifestLayout, int]:
     """The manifest's layout and where its body starts."""
     first = handle.readline()
@@ -58,7 +69,7 @@ def header(
     except UnicodeDecodeError:
         raise ConfigError(f"{manifest}: the header is not UTF-8 text") from None
     fields = next(csv.reader([text]), [])
-    return manifest_layout(manifest, fields, allow_outside, role), len(first)
+    return manifest_layout(manifest, fields, allow_outside, role, tally), len(first)
 
 
 def chunks(handle: BinaryIO, offset: int, first_line: int, size: int) -> Iterator[Chunk]:

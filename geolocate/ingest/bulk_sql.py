@@ -62,11 +62,13 @@ def copy_statement(staging: Staging) -> sql.Composed:
 
 
 def role_skip(staging: Staging, role: str) -> tuple[sql.Composed, dict[str, object]]:
-    """Rows of another role whose role Python would not strip: dropped without a word."""
+    """Rows of another role whose role Python would not strip: dropped (their roles
+    returned, for the tally of rows left out)."""
     r = sql.SQL("coalesce({}, '')").format(staging.col("role"))
     return (
         sql.SQL(
-            "DELETE FROM manifest_rows WHERE {r} <> %(role)s AND {r} = btrim({r}, %(ws)s)"
+            "DELETE FROM manifest_rows WHERE {r} <> %(role)s AND {r} = btrim({r}, %(ws)s) "
+            "RETURNING {r}"
         ).format(r=r),
         {"role": role, "ws": WHITESPACE},
     )

@@ -23,10 +23,12 @@ from geolocate.index.cache import IndexCache
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
 from geolocate.parallel import workers_or_all
+from geolocate.query import notes as prior_notes
 from geolocate.query.match import CellStats, CellVotes, ImageMatch, MatchParams, search_cell, verify
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
 from geolocate.query.prior import Prior
 from geolocate.query.verify import StopRule, pool_candidates, verify_pooled
+from geolocate.words import plural
 from geolocate.workspace import Workspace
 
 DEFAULT_MEMORY_BUDGET = 4 << 30
@@ -70,6 +72,18 @@ class QueryResult:
     verified: dict[int, tuple[ImageMatch, list[int]]] = field(default_factory=dict)
     places: dict[int, Place] = field(default_factory=dict)
     ransac_runs: int = 0  # images verified (one fundamental-matrix RANSAC each)
+
+    def __repr__(self) -> str:  # the arrays it holds would print for pages
+        est = self.estimate
+        where = "no estimate" if est.lat is None else f"{est.lat:.6f}, {est.lon:.6f}"
+        top = self.ranked[0] if self.ranked else None
+        best = f", best {Path(top.place.path).name} ({top.inliers} inliers)" if top else ""
+        return (
+            f"<QueryResult {Path(self.photo).name}: {where}, confidence {est.confidence:.2f}"
+            f"{'' if est.known else ' (unknown)'}; {len(self.ranked)} results{best}; "
+            f"{plural(len(self.cells), 'cell')} searched in {self.timings.get('total', 0.0):.2f} s"
+            f"{f'; {len(self.notes)} notes' if self.notes else ''}>"
+        )
 
     def as_dict(self, explain: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -148,6 +162,7 @@ class Localizer:
                     step="index build",
                     collection=ws.collection,
                 )
+            self.extent = collections.extent(conn, self.collection)
         self.cell_set_id = cell_set.id
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
@@ -176,11 +191,11 @@ class Localizer:
                 f"{len(missing)} of {len(cells) + len(missing)} cells to search have no index "
                 f"and were not searched ({shown}): build them with `geolocate index build`"
             )
-        elif not cells:
-            notes.append(
-                f"the prior ({prior.describe() if prior else ''}) covers no cell of "
-                f"collection {self.collection.name!r}: no result"
-            )
+        elif not cells and prior is not None:
+            with self.engine.connect() as conn:
+                notes.append(prior_notes.no_cell(conn, self.cell_set_id, self.ws.collection, prior))
+        if warning := prior_notes.swapped(prior, self.extent, self.ws.collection):
+            notes.append(warning)
 
         t = time.perf_counter()
         indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]

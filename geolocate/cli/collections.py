@@ -1,0 +1,101 @@
+"""`geolocate collections`: list the catalogue's collections, delete one with its files."""
+
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+from geolocate import jsonio
+from geolocate.catalogue import collections
+from geolocate.cli.context import settings_of
+from geolocate.cli.group import Group
+from geolocate.cli.options import AsJson
+from geolocate.database import open_catalogue
+from geolocate.errors import ConfigError
+from geolocate.housekeeping.delete import delete_collection
+from geolocate.words import plural
+
+app = typer.Typer(
+    cls=Group,
+    help="The catalogue's collections: list them, delete one with everything it holds.\n\n"
+    "Example: geolocate collections list",
+    no_args_is_help=True,
+)
+out = Console(highlight=False, soft_wrap=True)
+
+
+@app.command("list")
+def list_(ctx: typer.Context, as_json: AsJson = False) -> None:
+    """List every collection: images, features, failures, cells, indexes, runs, extent
+    (west,south .. east,north).
+
+    Example: geolocate collections list --json
+    """
+    engine = open_catalogue(settings_of(ctx))
+    with engine.connect() as conn:
+        found = collections.overview(conn)
+    if as_json:
+        typer.echo(jsonio.dumps(found))
+        return
+    if not found:
+        out.print("no collections yet: `geolocate ingest PHOTOS -c NAME` creates one")
+        return
+    for c in found:  # one line each: readable at any width, and greppable
+        failed = c["n_failed"] + c["n_ingest_failures"]
+        box = c["extent_wgs84"]
+        out.print(
+            f"{c['name']}  EPSG:{c['srid']}  {plural(c['n_images'], 'image')} "
+            f"({c['n_ready']:,} ready{f', {failed:,} failed' if failed else ''}), "
+            f"{plural(c['n_features'], 'feature')}, {_cells(c)}, {plural(c['n_runs'], 'run')}"
+            + (
+                ""
+                if box is None
+                else f", extent {box[0]:.5f},{box[1]:.5f} .. {box[2]:.5f},{box[3]:.5f}"
+            )
+        )
+
+
+@app.command()
+def delete(
+    ctx: typer.Context,
+    name: Annotated[str, typer.Argument(metavar="NAME", help="The collection to delete.")],
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask for confirmation.")] = False,
+    as_json: AsJson = False,
+) -> None:
+    """Delete a collection: its images, cells, indexes, evaluation runs, feature shards and
+    index folders. Refuses while another job (ingest, cells build, index build) holds the
+    collection's lock. Evaluation folders are removed only inside the data folder.
+
+    Example: geolocate collections delete lund --yes
+    """
+    settings = settings_of(ctx)
+    engine = open_catalogue(settings)
+    if not yes:
+        if as_json:
+            raise ConfigError("--json needs --yes: there is no one to ask")
+        typer.confirm(f"delete collection {name!r} and all its files?", abort=True, err=True)
+    removed = delete_collection(engine, settings.data_dir, name)
+    if as_json:
+        typer.echo(jsonio.dumps(removed.as_dict()))
+        return
+    rows = ", ".join(_count(n, what) for what, n in removed.rows.items()
+                     if n and what != "collections")  # fmt: skip
+    files = ", ".join(_count(n, what) for what, n in removed.files.items() if n)
+    out.print(f"deleted collection {name!r}")
+    out.print(f"rows: {rows or 'none'}")
+    out.print(f"files: {files or 'none'} ({removed.bytes / 2**20:,.1f} MiB)")
+
+
+def _count(n: int, many: str) -> str:
+    """ "1 cell index", "3 cell indexes": the plural of the removed-things names."""
+    one = many.removesuffix("es") if many.endswith("xes") else many.removesuffix("s")
+    return plural(n, one, many)
+
+
+def _cells(c: dict[str, Any]) -> str:
+    if c["cell_set_version"] is None:
+        return "no cells yet"
+    return (
+        f"{plural(c['n_cells'], 'cell')} (set version {c['cell_set_version']}, "
+        f"{c['n_indexed_cells']:,} indexed)"
+    )
