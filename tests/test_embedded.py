@@ -10,15 +10,9 @@ from pathlib import Path
 import psycopg
 import pytest
 
-from geolocate.embedded import (
-    DB_NAME,
-    DB_USER,
-    EmbeddedCluster,
-    PostgresInstall,
-    check_postgis,
-    find_postgres,
-)
+from geolocate.embedded import DB_NAME, DB_USER, EmbeddedCluster
 from geolocate.errors import DataDirError, PostgisNotInstalled, PostgresNotInstalled
+from geolocate.pginstall import PostgresInstall, check_postgis, find_postgres
 
 
 def connect(cluster: EmbeddedCluster) -> psycopg.Connection:
