@@ -457,3 +457,23 @@ class Partition(Base):
         comment="of its descriptors and rows: equal for equal partitions, whoever built them",
     )
     built_at: Mapped[datetime] = mapped_column(server_default=func.now())
+
+
+class Calibration(Base):
+    """A collection's calibrated confidence (`geolocate calibrate`); the highest version serves."""
+
+    __tablename__ = "calibrations"
+    __table_args__ = (UniqueConstraint("collection_id", "version"),)
+
+    id: Mapped[int] = mapped_column(Identity(), primary_key=True)
+    collection_id: Mapped[int] = mapped_column(ForeignKey("collections.id", ondelete="CASCADE"))
+    version: Mapped[int] = mapped_column(
+        comment="1, 2, ... per collection; queries use the highest"
+    )
+    model: Mapped[dict[str, Any]] = mapped_column(
+        JSONB, comment="logistic model: features, standardization, weights, threshold, within_m"
+    )
+    summary: Mapped[dict[str, Any]] = mapped_column(
+        JSONB, comment="sample size, right share, held-out ECE, precision and coverage, seconds"
+    )
+    created_at: Mapped[datetime] = mapped_column(server_default=func.now())

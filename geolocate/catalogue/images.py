@@ -55,3 +55,27 @@ def ids_by_path(conn: DB, collection_id: int, paths: list[str]) -> dict[str, int
         {"c": collection_id, "p": paths},
     )
     return {str(r.source_path): int(r.id) for r in found}
+
+
+def nearest_distances(
+    conn: DB, collection_id: int, srid: int, points: list[tuple[float, float]]
+) -> list[float | None]:
+    """For each WGS84 (lat, lon), the planar metres to the collection's nearest photo (by
+    the spatial index's KNN ``<->``); None when the collection holds no photo."""
+    if not points:
+        return []
+    found = rows(
+        conn,
+        "SELECT q.ord, (SELECT ST_Distance(i.geom, q.p) FROM images i "
+        " WHERE i.collection_id = %(c)s ORDER BY i.geom <-> q.p LIMIT 1) AS d "
+        "FROM (SELECT ord, ST_Transform(ST_SetSRID(ST_MakePoint(lon, lat), 4326), %(srid)s) AS p "
+        "      FROM unnest(%(lat)s::float8[], %(lon)s::float8[]) WITH ORDINALITY "
+        "      AS t(lat, lon, ord)) q ORDER BY q.ord",
+        {
+            "c": collection_id,
+            "srid": srid,
+            "lat": [p[0] for p in points],
+            "lon": [p[1] for p in points],
+        },
+    )
+    return [None if r.d is None else float(r.d) for r in found]

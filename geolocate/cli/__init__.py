@@ -23,6 +23,7 @@ app = typer.Typer(
     "  geolocate index build -c lund       a FLANN index per cell\n"
     "  geolocate cluster start -j 2        a local Dask cluster for builds and searches\n"
     "  geolocate query photo.jpg -c lund   where was this photo taken?\n"
+    "  geolocate calibrate -c lund         learn the confidence from the collection's photos\n"
     "  geolocate evaluate -c lund --queries DIR  recall within 80 m @k on known positions\n"
     "  geolocate report 3 -o DIR           an HTML page of evaluation run 3\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
@@ -71,6 +72,7 @@ def root(
     ctx.obj = Settings(**{k: v for k, v in overrides.items() if v is not None})
 
 
+from geolocate.cli import calibrate as _calibrate  # noqa: E402
 from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import cluster as _cluster  # noqa: E402
 from geolocate.cli import collections as _collections  # noqa: E402
@@ -91,6 +93,7 @@ app.add_typer(_cells.app, name="cells")
 app.add_typer(_index.app, name="index")
 app.add_typer(_cluster.app, name="cluster")
 app.command("query")(_query.query)
+app.command("calibrate")(_calibrate.calibrate)
 app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)
 app.command("demo")(_demo.demo)

@@ -94,7 +94,10 @@ def query(
     Matches the photo's SIFT features in the cells that intersect the prior (all cells
     without one), verifies the best candidates with fundamental-matrix RANSAC, pools the
     cells and ranks the database images. Prints the estimated position and its confidence
-    ("unknown" below --min-confidence) and the ranked images. With --batch, a photo that
+    and the ranked images. On a calibrated collection (`geolocate calibrate`) the
+    confidence is the probability that the position is right, and "unknown" below the
+    calibration's threshold; else it is the inlier-lead curve, "unknown" below
+    --min-confidence. With --batch, a photo that
     fails is named on stderr (an error line with --json) and the rest go on; exit code 3.
 
     Examples:
@@ -121,6 +124,12 @@ def query(
     # A bad prior is bad arguments: refused before the catalogue is opened or any photo.
     fixed_prior = _prior(prior, prior_bbox, prior_geojson)
     localizer = Localizer(Workspace.open(settings, collection), options)
+    if localizer.calibration is None and not quiet:
+        err.print(
+            f"note: collection {localizer.ws.collection!r} is not calibrated: the confidence is "
+            f"the inlier-lead curve, not a probability (`geolocate calibrate -c "
+            f"{localizer.ws.collection}` learns one)"
+        )
     photos = [photo] if photo is not None else _batch_photos(batch)  # type: ignore[arg-type]
     failed = 0
     with Reporter(quiet=quiet or batch is None, verbose=verbose) as progress:

@@ -113,6 +113,12 @@ def candidates(corr: Correspondences, params: MatchParams) -> list[tuple[int, in
     ]
 
 
+def without_images(corr: Correspondences, exclude: frozenset[int]) -> Correspondences:
+    """``corr`` less the pairs whose database feature belongs to an image in ``exclude``."""
+    keep = ~np.isin(corr.db["image_id"], np.fromiter(exclude, dtype=np.int64))
+    return Correspondences(corr.q_idx[keep], corr.db_key[keep], corr.dist[keep], corr.db[keep])
+
+
 def verify(
     query: np.ndarray, corr: Correspondences, chosen: list[tuple[int, int]], params: MatchParams
 ) -> list[ImageMatch]:
@@ -146,14 +152,25 @@ class CellVotes:
     stats: CellStats
 
 
-def search_cell(index: LoadedIndex, query: np.ndarray, params: MatchParams) -> CellVotes:
-    """kNN, the distance and rotation filters, and the votes of one cell (no RANSAC yet)."""
+def search_cell(
+    index: LoadedIndex,
+    query: np.ndarray,
+    params: MatchParams,
+    exclude: frozenset[int] = frozenset(),
+) -> CellVotes:
+    """kNN, the distance and rotation filters, and the votes of one cell (no RANSAC yet).
+
+    Database images in ``exclude`` lose their correspondences before voting, so they can
+    be no candidate and take no candidate's place (the calibration's leave-one-out).
+    """
     if len(query) == 0 or len(index) == 0:
         empty = np.zeros(0, dtype=np.int64)
         nothing = Correspondences(empty, empty, np.zeros(0, np.float32), index.rows[:0])
         return CellVotes(nothing, [], CellStats(0, 0, 0, 0))
     nn, dist = index.search(query["desc"], params.k, params.checks)
     corr, stats = correspondences(query, index.rows[nn], nn.astype(np.int64), dist, params)
+    if exclude:
+        corr = without_images(corr, exclude)
     chosen = candidates(corr, params)
     return CellVotes(corr, chosen, stats)
 

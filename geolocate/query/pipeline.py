@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from geolocate.catalogue import cellsets, collections, images
+from geolocate.catalogue import calibrations, cellsets, collections, images
 from geolocate.catalogue.images import Place
 from geolocate.errors import InvalidOption, NotReady, RejectedItem
 from geolocate.features.image import load_gray
@@ -23,6 +23,7 @@ from geolocate.index.cache import IndexCache
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
 from geolocate.parallel import workers_or_all
+from geolocate.query import calibrated
 from geolocate.query import notes as prior_notes
 from geolocate.query.match import CellStats, CellVotes, ImageMatch, MatchParams, search_cell, verify
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
@@ -50,6 +51,9 @@ class QueryOptions:
     # per-cell: the paper's order, every cell verifies its own candidates, then pooling.
     verify: str = "pooled"
     exhaustive: bool = False  # pooled: verify every candidate, in the prior or not
+    # The collection's calibrated confidence (`geolocate calibrate`) where it has one;
+    # false: today's curve (the calibration itself, which records the answers' features).
+    calibrated: bool = True
     threads: int = 0  # for kNN and RANSAC within one query (0: all cores)
 
 
@@ -72,6 +76,7 @@ class QueryResult:
     verified: dict[int, tuple[ImageMatch, list[int]]] = field(default_factory=dict)
     places: dict[int, Place] = field(default_factory=dict)
     ransac_runs: int = 0  # images verified (one fundamental-matrix RANSAC each)
+    answer: dict[str, float] = field(default_factory=dict)  # what the calibrated score reads
 
     def __repr__(self) -> str:  # the arrays it holds would print for pages
         est = self.estimate
@@ -94,6 +99,7 @@ class QueryResult:
                 "lon": self.estimate.lon,
                 "confidence": self.estimate.confidence,
                 "known": self.estimate.known,
+                "calibrated": self.estimate.calibrated,
             },
             "results": [
                 {
@@ -127,6 +133,8 @@ class QueryResult:
                 "ransac_runs": self.ransac_runs,
                 "margin": self.estimate.margin,
                 "strength": self.estimate.strength,
+                "curve_confidence": self.estimate.curve,
+                "answer_features": self.answer,
             }
         return out
 
@@ -163,6 +171,8 @@ class Localizer:
                     collection=ws.collection,
                 )
             self.extent = collections.extent(conn, self.collection)
+            stored = calibrations.latest(conn, self.collection.id)
+        self.calibration = None if stored is None else calibrated.Calibration.from_dict(stored)
         self.cell_set_id = cell_set.id
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
@@ -173,15 +183,30 @@ class Localizer:
         self._threads = ThreadPoolExecutor(threads) if threads > 1 else None
         self._ransac_runs = 0
 
-    def localize(self, photo: Path, prior: Prior | None = None) -> QueryResult:
-        timings: dict[str, float] = {}
-        notes: list[str] = []
+    def localize(
+        self, photo: Path, prior: Prior | None = None, exclude: frozenset[int] = frozenset()
+    ) -> QueryResult:
+        """Where ``photo`` was taken; database images in ``exclude`` are never candidates."""
         t = time.perf_counter()
         query = extract(load_gray(photo, self.max_side).gray, self.max_features)
         if len(query) == 0:
             raise RejectedItem("no-features", f"{photo}: SIFT finds no features in it")
-        timings["features"] = time.perf_counter() - t
+        return self.localize_features(
+            query, str(photo), prior, exclude, {"features": time.perf_counter() - t}
+        )
 
+    def localize_features(
+        self,
+        query: np.ndarray,
+        photo: str,
+        prior: Prior | None = None,
+        exclude: frozenset[int] = frozenset(),
+        timings: dict[str, float] | None = None,
+    ) -> QueryResult:
+        """Localize features already extracted (FEATURE_DTYPE, the collection's settings):
+        a database image's stored ones, for the calibration."""
+        timings = dict(timings or {})
+        notes: list[str] = []
         t = time.perf_counter()
         cells, missing = self._cells(prior)
         timings["cells"] = time.perf_counter() - t
@@ -205,7 +230,7 @@ class Localizer:
         searched = dict(
             zip(
                 cells,
-                self._map(lambda ci: search_cell(ci[1], query, params), indexes),
+                self._map(lambda ci: search_cell(ci[1], query, params, exclude), indexes),
                 strict=True,
             )
         )
@@ -223,11 +248,14 @@ class Localizer:
         t = time.perf_counter()
         ranked = rank(verified, places)
         est = estimate(ranked, self.options.pool)
+        answer = calibrated.answer_features(ranked, query, cells, self.options.pool)
+        if self.calibration is not None and self.options.calibrated:
+            est = calibrated.apply(est, answer, self.calibration)
         timings["pool"] = time.perf_counter() - t
         timings["total"] = sum(timings.values())
         stats = {c: v.stats for c, v in searched.items()}
         return QueryResult(
-            photo=str(photo),
+            photo=photo,
             prior=prior.describe() if prior else None,
             n_features=len(query),
             cells=cells,
@@ -241,6 +269,7 @@ class Localizer:
             ransac_runs=self._ransac_runs,
             verified=verified,
             places=places,
+            answer=answer,
         )
 
     def _map(self, fn: Callable[[T], R], items: list[T]) -> list[R]:

@@ -50,6 +50,10 @@ class Estimate:
     supporting: list[int] = field(default_factory=list)  # image ids averaged
     margin: float = 0.0
     strength: float = 0.0
+    # With a calibrated collection (geolocate.query.calibrated): confidence is the model's
+    # probability and ``curve`` today's curve beside it.
+    calibrated: bool = False
+    curve: float | None = None
 
 
 def pool(

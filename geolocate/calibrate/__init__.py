@@ -1,0 +1,1 @@
+"""Self-calibration of the confidence from a collection's own photos (`geolocate calibrate`)."""
