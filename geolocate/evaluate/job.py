@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from geolocate import jsonio
-from geolocate.catalogue import cellsets, collections
+from geolocate.catalogue import calibrations, cellsets, collections
 from geolocate.errors import ConfigError, InvalidOption, RejectedItem
 from geolocate.evaluate import plots, runs
+from geolocate.evaluate.forecast_plots import write_forecast_plots
 from geolocate.evaluate.runner import EvalOptions, Evaluation, evaluate
 from geolocate.evaluate.truth import QueryCase, load_queries
 from geolocate.hashing import sha256_hex
@@ -76,6 +77,7 @@ def run_evaluation(
     with ws.engine.connect() as conn:
         col = collections.require(conn, ws.collection)
         set_id = cellsets.get(conn, col, options.cell_set_id).id
+        calibration = calibrations.latest(conn, col.id) if options.query.calibrated else None
     params = {
         "queries": source,
         "queries_sha256": _digest(source),
@@ -88,6 +90,7 @@ def run_evaluation(
         "match": asdict(options.query.match),
         "pool": asdict(options.query.pool),
         "skipped": [str(s) for s in skipped],
+        "calibration": None if calibration is None else calibration["version"],
         **(extra_params or {}),
     }
     if not overwrite:
@@ -138,12 +141,13 @@ def _plots(
 ) -> list[Path]:
     if plot_dir is None:
         return []
-    return plots.write_plots(
+    written = plots.write_plots(
         {label or plots.prior_legend(options.prior_label): evaluation.outcomes},
         options.within_m,
         max(options.ks),
         plot_dir,
     )
+    return written + write_forecast_plots(evaluation.summary.extra, options.within_m, plot_dir)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> Path:

@@ -66,6 +66,9 @@ class Outcome:
     matches_known: bool
     error: str | None = None  # the query failed (bad photo, no features): why
     top_match: list[list[float]] | None = None  # inlier pairs [qx, qy, dx, dy] of result 1
+    # Not stored per query (the run's summary keeps what they measure):
+    curve_confidence: float | None = None  # the inlier-lead curve, where confidence is calibrated
+    nearest_db_m: float | None = None  # truth to the nearest database photo
 
     def first_within(self, within_m: float) -> int | None:
         """Rank of the first result within ``within_m`` of the truth."""

@@ -27,6 +27,7 @@ from geolocate.catalogue import collections
 from geolocate.catalogue.sql import DB
 from geolocate.errors import GeolocateError, InvalidOption
 from geolocate.evaluate import plots, runs
+from geolocate.evaluate.forecast_plots import write_forecast_plots
 from geolocate.evaluate.metrics import Outcome
 from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, summary_rows
 from geolocate.features.image import DEFAULT_MAX_SIDE
@@ -108,6 +109,7 @@ def _plots(run: runs.StoredRun, folder: Path) -> list[tuple[str, str]]:
     s = run.summary
     label = run.label or f"run {run.id}"
     written = plots.write_plots({label: run.outcomes}, s.within_m, max(s.ks), folder)
+    written += write_forecast_plots(s.extra, s.within_m, folder)
     return [(p.name, _data_uri(p.read_bytes())) for p in written]
 
 
@@ -209,6 +211,12 @@ def plot_caption(name: str, within_m: float) -> str:
         "that have one among their top k results.",
         "coverage.png": f"Precision against coverage: as the confidence threshold falls, more "
         f"queries are answered (x) and fewer of the answers lie within {within_m:g} m (y).",
+        "reliability.png": f"Reliability: in each confidence bin, the share of answers within "
+        f"{within_m:g} m (a calibrated confidence lies on the diagonal; ECE is the mean gap), "
+        "and precision against coverage for the calibrated score and the inlier-lead curve "
+        "(stars: where each says 'known').",
+        "nearest_db.png": "Coverage of the database: the distance from each query to the "
+        "nearest database photo; queries beyond the dotted line are hardly answerable.",
     }
     return captions.get(name, name) + " Shaded: the 95% interval."
 

@@ -17,7 +17,7 @@ import numpy as np
 from geolocate.catalogue import images
 from geolocate.database import make_engine, parse_url
 from geolocate.errors import GeolocateError, InvalidOption, RejectedItem
-from geolocate.evaluate import ablation
+from geolocate.evaluate import ablation, forecast
 from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
 from geolocate.evaluate.truth import QueryCase
 from geolocate.parallel import Pool, workers_or_all
@@ -121,9 +121,24 @@ def evaluate(
                 progress(Event(TASK, advance=1))
     wall = time.perf_counter() - started
     outcomes = [done[i][0] for i in range(len(cases))]
-    summary = summarize(
-        outcomes, list(options.ks), options.within_m, query_options.pool.unknown_below, wall
+    calibration = localizer.calibration if query_options.calibrated else None
+    threshold = query_options.pool.unknown_below if calibration is None else calibration.threshold
+    summary = summarize(outcomes, list(options.ks), options.within_m, threshold, wall)
+    with ws.engine.connect() as conn:
+        nearest = images.nearest_distances(
+            conn, localizer.collection.id, localizer.collection.srid,
+            [(c.lat, c.lon) for c in cases],
+        )  # fmt: skip
+    for o, d in zip(outcomes, nearest, strict=True):
+        o.nearest_db_m = d
+    summary.extra["confidence"] = forecast.confidence_section(
+        outcomes,
+        options.within_m,
+        query_options.pool.unknown_below,
+        None if calibration is None else calibration.as_dict(),
     )
+    summary.extra["coverage"] = forecast.coverage_section(outcomes, list(options.ks),
+                                                          options.within_m)  # fmt: skip
     table = None
     if options.ablate:
         table = {}
@@ -241,6 +256,7 @@ def _outcome(
         n_cells=len(result.cells),
         matches_known=bool(match_ids),
         top_match=top_match,
+        curve_confidence=est.curve,
     )
 
 

@@ -5,6 +5,7 @@ Every share is shown with its 95% Wilson interval, as ``32.0% [20.8, 45.8]``.
 
 from typing import TYPE_CHECKING
 
+from geolocate.evaluate import forecast
 from geolocate.evaluate.intervals import Interval, share_interval
 from geolocate.evaluate.metrics import Summary
 
@@ -75,6 +76,7 @@ def summary_rows(s: Summary) -> list[tuple[str, str]]:
             answered_precision_label(s.within_m),
             pct_ci(s.answered_precision, s.answered_precision_interval()),
         ),
+        *forecast.rows(s.extra, s.n_queries),
         ("latency p50", _num(s.latency_p50_s, " s", 2)),
         ("latency p95", _num(s.latency_p95_s, " s", 2)),
         ("throughput", _num(s.throughput_qps, " queries/s", 2)),
