@@ -10,7 +10,7 @@ learns what such answers look like. Each query is from the photo's stored featur
 decoding, no SIFT), through one :class:`Localizer` (one per process with ``workers``).
 
 The model (:mod:`geolocate.calibrate.fit`) is fitted on every answer; the threshold for
-``target_precision`` and the reported ECE come from held-out halves.
+``target_precision`` (never below 0.5) and the reported ECE come from held-out halves.
 """
 
 import math
@@ -37,6 +37,10 @@ from geolocate.workspace import Workspace
 
 TASK = "calibrating"
 MIN_EACH = 3  # right and wrong answers needed to fit anything
+# "known" never below this: an answer the model thinks more likely wrong than right is not
+# known, however precise the answers above it are together (small samples can put the
+# target's threshold far down when the wrong answers are few and easy).
+MIN_THRESHOLD = 0.5
 
 
 @dataclass(frozen=True)
@@ -184,7 +188,9 @@ def _fit(answers: list[Answer], options: CalibrateOptions) -> tuple[Calibration,
     y = right.astype(float)
     model = fitting.fit(x, y)
     held = fitting.held_out(x, y, options.seed)
-    threshold = reliability.threshold_for(list(held), list(right), options.target_precision)
+    threshold = max(
+        MIN_THRESHOLD, reliability.threshold_for(list(held), list(right), options.target_precision)
+    )
     calibration = Calibration(
         version=0,
         within_m=options.within_m,

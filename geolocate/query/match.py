@@ -113,12 +113,6 @@ def candidates(corr: Correspondences, params: MatchParams) -> list[tuple[int, in
     ]
 
 
-def without_images(corr: Correspondences, exclude: frozenset[int]) -> Correspondences:
-    """``corr`` less the pairs whose database feature belongs to an image in ``exclude``."""
-    keep = ~np.isin(corr.db["image_id"], np.fromiter(exclude, dtype=np.int64))
-    return Correspondences(corr.q_idx[keep], corr.db_key[keep], corr.dist[keep], corr.db[keep])
-
-
 def verify(
     query: np.ndarray, corr: Correspondences, chosen: list[tuple[int, int]], params: MatchParams
 ) -> list[ImageMatch]:
@@ -160,17 +154,28 @@ def search_cell(
 ) -> CellVotes:
     """kNN, the distance and rotation filters, and the votes of one cell (no RANSAC yet).
 
-    Database images in ``exclude`` lose their correspondences before voting, so they can
-    be no candidate and take no candidate's place (the calibration's leave-one-out).
+    Database images in ``exclude`` are no neighbours (before the filters and the votes),
+    so they can be no candidate and take no candidate's place (the calibration's
+    leave-one-out).
     """
     if len(query) == 0 or len(index) == 0:
         empty = np.zeros(0, dtype=np.int64)
         nothing = Correspondences(empty, empty, np.zeros(0, np.float32), index.rows[:0])
         return CellVotes(nothing, [], CellStats(0, 0, 0, 0))
-    nn, dist = index.search(query["desc"], params.k, params.checks)
-    corr, stats = correspondences(query, index.rows[nn], nn.astype(np.int64), dist, params)
-    if exclude:
-        corr = without_images(corr, exclude)
+    if not exclude:
+        nn, dist = index.search(query["desc"], params.k, params.checks)
+        keys = nn.astype(np.int64)
+    else:
+        # A database photo queried against its own index finds its own features first:
+        # one more neighbour each, and the first k that are not excluded are kept, so
+        # the others get the k neighbours a new photo's features would.
+        nn, dist = index.search(query["desc"], params.k + 1, params.checks)
+        keys = nn.astype(np.int64)
+        ids = np.fromiter(exclude, dtype=np.int64)
+        ok = (keys >= 0) & ~np.isin(index.rows["image_id"][np.maximum(nn, 0)], ids)
+        ok &= np.cumsum(ok, axis=1) <= params.k
+        keys = np.where(ok, keys, -1)
+    corr, stats = correspondences(query, index.rows[np.maximum(nn, 0)], keys, dist, params)
     chosen = candidates(corr, params)
     return CellVotes(corr, chosen, stats)
 
