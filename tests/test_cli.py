@@ -188,6 +188,7 @@ def test_unwritable_data_dir_is_named(tmp_path: Path) -> None:
         ["index", "build"],
         ["query", "PHOTO"],
         ["evaluate", "--queries", "LUND"],
+        ["calibrate"],
     ],
 )
 def test_a_missing_collection_is_one_error_from_every_command(
@@ -260,7 +261,7 @@ def options_of(path: list[str]) -> list:  # type: ignore[type-arg]
 
 LONG_COMMANDS = [
     ["ingest"], ["features", "extract"], ["cells", "build"], ["cells", "update"],
-    ["index", "build"], ["query"], ["evaluate"], ["demo"], ["synth", "city"],
+    ["index", "build"], ["query"], ["evaluate"], ["calibrate"], ["demo"], ["synth", "city"],
     ["synth", "positions"],
 ]  # fmt: skip
 
