@@ -166,9 +166,10 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert values["precision@1"].startswith(f"{100 * p1:.1f}% [")
     assert "95% Wilson interval" in source
 
-    # Every image is embedded, valid and not blank: three PNG plots, six JPEG drawings.
+    # Every image is embedded, valid and not blank: five PNG plots (with the reliability
+    # diagram and the coverage of the database), six JPEG drawings.
     sections = [s for s, _ in page.images]
-    assert sections.count("Plots") == 3
+    assert sections.count("Plots") == 5
     assert sections.count("Best queries") == 3
     for section, src in page.images:
         decoded_png(src, "image/png" if section == "Plots" else "image/jpeg")
@@ -180,7 +181,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert index.stat().st_size < 1_500_000, index.stat().st_size
     # Plot captions say what the plot shows, not its file name.
     plot_captions = [c for s, c in page.captions if s == "Plots"]
-    assert len(plot_captions) == 3 and not any(".png" in c for c in plot_captions)
+    assert len(plot_captions) == 5 and not any(".png" in c for c in plot_captions)
     assert plot_captions[0].startswith("Recall within 80 m against k")
     # Parameters are rows of a table, nested settings flattened, no raw JSON.
     params = {r[0]: r[1] for r in page.rows if len(r) == 2}
@@ -204,7 +205,13 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert again.exit_code == 0, again.output
     answer = json.loads(again.stdout)
     assert answer["path"] == str(index)
-    assert answer["plots"] == ["recall_at_k.png", "precision_at_k.png", "coverage.png"]
+    assert answer["plots"] == [
+        "recall_at_k.png",
+        "precision_at_k.png",
+        "coverage.png",
+        "reliability.png",
+        "nearest_db.png",
+    ]
     missing = next(e for e in answer["examples"] if e["photo"] == str(gone))
     assert not missing["drawn"] and "not on disk" in missing["note"]
     page = parse(index)

@@ -47,6 +47,16 @@ def calibrate(
             max=1.0,
         ),
     ] = 0.25,
+    duplicate_deg: Annotated[
+        float,
+        typer.Option(
+            "--duplicate-deg",
+            help="Photos within 5 m facing within this many degrees are left out with the "
+            "photo (180: every photo at its position).",
+            min=0.0,
+            max=180.0,
+        ),
+    ] = 20.0,
     workers: Workers = 1,
     memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
     as_json: AsJson = False,
@@ -73,6 +83,7 @@ def calibrate(
         within_m=within_m,
         target_precision=target_precision,
         place_out=place_out,
+        duplicate_deg=duplicate_deg,
         workers=workers_or_all(workers),
         query=QueryOptions(memory_budget=memory_budget_mb << 20),
     )
