@@ -45,7 +45,7 @@ MIN_THRESHOLD = 0.5
 
 @dataclass(frozen=True)
 class CalibrateOptions:
-    sample: int = 300
+    sample: int = 100
     seed: int = 0
     within_m: float = 80.0
     target_precision: float = 0.95

@@ -22,7 +22,7 @@ def calibrate(
     collection: Collection = None,
     sample: Annotated[
         int, typer.Option("--sample", help="Database photos to query (a seeded pick).", min=1)
-    ] = 300,
+    ] = 100,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the pick.", min=0)] = 0,
     within_m: Annotated[
         float,
