@@ -72,6 +72,7 @@ def write_forecast_plots(extra: dict[str, Any], within_m: float, folder: Path) -
                    label=f"answerable: within {cov['answerable_m']:g} m "
                    f"({cov['n_answerable']} of {len(cov['nearest_m'])})")  # fmt: skip
         ax.set_xscale("symlog", linthresh=10)
+        ax.set_xlim(0, max(near[-1], cov["answerable_m"]) * 1.1)
         ax.set_ylim(0, 105)
         ax.set_xlabel("metres from the query to the nearest database photo")
         ax.set_ylabel("% of queries")
