@@ -13,12 +13,18 @@ from geolocate.cli import deprecated
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import (
     AsJson,
+    Budget,
     Checks,
     Collection,
+    DistanceThreshold,
+    Leaves,
     MaxDist,
     MemoryBudget,
     MinConfidence,
+    Placement,
     Quiet,
+    Scheduler,
+    SearchPlacement,
     Verbose,
 )
 from geolocate.cli.progress import Reporter
@@ -36,6 +42,7 @@ from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
 from geolocate.query.pool import PoolParams
+from geolocate.query.searchers import DEFAULT_ST, SearchOptions
 from geolocate.words import plural
 from geolocate.workspace import Workspace
 
@@ -140,6 +147,11 @@ def evaluate(
     as_json: AsJson = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    placement: SearchPlacement = Placement.cells,
+    leaves: Leaves = None,
+    budget: Budget = None,
+    st: DistanceThreshold = DEFAULT_ST,
+    scheduler: Scheduler = None,
 ) -> None:
     """Measure localization on queries whose positions are known.
 
@@ -158,6 +170,12 @@ def evaluate(
       geolocate evaluate --list
       geolocate evaluate --compare 3 4 5
       geolocate evaluate -c city --queries city/manifest.csv --schemes dynamic,fixed,single
+      geolocate evaluate -c city --queries city/manifest.csv --placement dkdt -m 8 \
+          --budget 128 --scheduler cluster
+
+    --placement ikdt|dkdt searches a partition set (`index build --placement`); with
+    --scheduler the searches run on a Dask cluster, and each of the --workers query
+    processes is a root with its own connection to it.
     """
     settings = settings_of(ctx)
     if list_runs or compare or run_ids:
@@ -189,6 +207,13 @@ def evaluate(
             match=MatchParams(checks=checks, max_dist_sq=max_dist),
             pool=PoolParams(unknown_below=min_confidence),
             memory_budget=memory_budget_mb << 20,
+            search=SearchOptions(
+                placement.value,
+                scheduler if scheduler is not None else settings.dask_scheduler,
+                leaves,
+                budget,
+                st,
+            ),
         ),
     )
     options.validate()  # bad options before the question of which collection

@@ -61,3 +61,43 @@ class Role(StrEnum):
     all = "all"
     db = "db"
     query = "query"
+
+
+class Placement(StrEnum):
+    """Where a query searches (the kd-tree paper's placements)."""
+
+    cells = "cells"
+    ikdt = "ikdt"
+    dkdt = "dkdt"
+
+
+SearchPlacement = Annotated[
+    Placement,
+    typer.Option(
+        "--placement",
+        help="cells: the cells the prior selects; ikdt/dkdt: a partition set built with "
+        "`index build --placement` (Independent / Distributed Kd-Trees).",
+    ),
+]
+Leaves = Annotated[
+    int | None,
+    typer.Option(
+        "--leaves", "-m", help="ikdt/dkdt: the set with M partitions (default: the newest).", min=1
+    ),
+]
+Budget = Annotated[
+    int | None,
+    typer.Option(
+        "--budget",
+        help="ikdt/dkdt: backtracking checks B per query feature, shared by the indexes it "
+        "visits (default: --checks).",
+        min=1,
+        show_default=False,
+    ),
+]
+DistanceThreshold = Annotated[
+    float,
+    typer.Option(
+        "--st", help="dkdt: S_t, descriptor units (0-255) a feature may lie past a split.", min=0.0
+    ),
+]

@@ -11,12 +11,18 @@ from rich.table import Table
 from geolocate import jsonio
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import (
+    Budget,
     Checks,
     Collection,
+    DistanceThreshold,
+    Leaves,
     MaxDist,
     MemoryBudget,
     MinConfidence,
+    Placement,
     Quiet,
+    Scheduler,
+    SearchPlacement,
     Verbose,
 )
 from geolocate.cli.progress import Reporter
@@ -30,6 +36,7 @@ from geolocate.query.draw import save_matches
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, Localizer, QueryOptions, QueryResult
 from geolocate.query.pool import PoolParams
+from geolocate.query.searchers import DEFAULT_ST, SearchOptions
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -88,6 +95,11 @@ def query(
     ] = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    placement: SearchPlacement = Placement.cells,
+    leaves: Leaves = None,
+    budget: Budget = None,
+    st: DistanceThreshold = DEFAULT_ST,
+    scheduler: Scheduler = None,
 ) -> None:
     """Localize a photo: where was it taken?
 
@@ -103,6 +115,12 @@ def query(
       geolocate query photo.jpg -c lund --prior 55.698,13.195,300 --json
       geolocate query photo.jpg -c lund --prior-bbox 13.18,55.69,13.21,55.71
       geolocate query --batch photos/ -c lund --json > answers.jsonl
+      geolocate query photo.jpg -c lund --placement dkdt --budget 128 --scheduler cluster
+
+    --placement ikdt|dkdt searches a partition set (the whole collection split over M
+    indexes, see `index build --placement`) instead of the cells, with the prior applied
+    to the answers only; --scheduler searches on a Dask cluster, where indexes stay
+    resident between queries.
     """
     settings = settings_of(ctx)
     given = [p for p in (prior, prior_bbox, prior_geojson, prior_exif) if p is not None]
@@ -117,13 +135,22 @@ def query(
         match=MatchParams(checks=checks, max_dist_sq=max_dist),
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
+        search=SearchOptions(
+            placement.value,
+            scheduler if scheduler is not None else settings.dask_scheduler,
+            leaves,
+            budget,
+            st,
+        ),
     )
     # A bad prior is bad arguments: refused before the catalogue is opened or any photo.
     fixed_prior = _prior(prior, prior_bbox, prior_geojson)
-    localizer = Localizer(Workspace.open(settings, collection), options)
     photos = [photo] if photo is not None else _batch_photos(batch)  # type: ignore[arg-type]
     failed = 0
-    with Reporter(quiet=quiet or batch is None, verbose=verbose) as progress:
+    with (
+        Localizer(Workspace.open(settings, collection), options) as localizer,
+        Reporter(quiet=quiet or batch is None, verbose=verbose) as progress,
+    ):
         progress(Event(TASK, total=len(photos)))
         for path in photos:
             try:
@@ -146,6 +173,8 @@ def query(
                 typer.echo(jsonio.dumps({**result.as_dict(explain), "matches_png": drawn}))
             else:
                 _print(result, explain, drawn)
+        for retry in localizer.retries:
+            err.print(f"note: {retry}")
     if failed:
         raise typer.Exit(3)
 

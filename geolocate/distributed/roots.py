@@ -10,6 +10,7 @@ rendezvous hashing is preferred, so it stays resident there — and merges the a
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from sqlalchemy import Engine
@@ -66,13 +67,13 @@ def open_set(engine: Engine, data_dir: Path, set_id: int) -> OpenSet:
     return OpenSet(row, refs, tree)
 
 
-def _prefer(executor: Executor) -> Callable[[SearchJob], Sequence[str]] | None:
+def prefer_owner(executor: Executor) -> Callable[[Any], Sequence[str]] | None:
     """Rendezvous owner of each index among the current workers (None: the local pool)."""
     workers = executor.workers()
     if not workers:
         return None
     names = sorted(workers)
-    return lambda job: [workers[owner(job.ref.placement_key, names)]]
+    return lambda job: [workers[owner(job.ref.placement_key, names)]]  # any job with a .ref
 
 
 def search_visits(
@@ -82,15 +83,21 @@ def search_visits(
     desc: np.ndarray,
     visits: Visits,
     k: int,
+    cpu_s: list[float] | None = None,
 ) -> Neighbours:
-    """Search every visited partition on the executor and merge into the best k."""
+    """Search every visited partition on the executor and merge into the best k (each
+    search's CPU seconds appended to ``cpu_s``)."""
     jobs = []
     for p in visits.partitions():
         q_idx, checks = visits.for_partition(p)
         jobs.append(SearchJob(refs[p], q_idx, np.ascontiguousarray(desc[q_idx]), checks))
-    hits = executor.map(
-        search_index, jobs, site, k, label=lambda j: j.ref.label, prefer=_prefer(executor)
+    hits = list(
+        executor.map(
+            search_index, jobs, site, k, label=lambda j: j.ref.label, prefer=prefer_owner(executor)
+        )
     )
+    if cpu_s is not None:
+        cpu_s.extend(h.cpu_s for h in hits)
     return merge(visits.n_query, k, hits)
 
 
@@ -110,7 +117,7 @@ def search_cells(
     budget = np.full(len(desc), checks, dtype=np.int32)
     jobs = [SearchJob(ref, every, desc, budget) for ref in refs]
     hits = executor.map(
-        search_index, jobs, site, k, label=lambda j: j.ref.label, prefer=_prefer(executor)
+        search_index, jobs, site, k, label=lambda j: j.ref.label, prefer=prefer_owner(executor)
     )
     return {hit.partition: hit for hit in hits}
 

@@ -96,6 +96,7 @@ class PartitionHits:
     row_idx: np.ndarray  # int64 (n, k): row within the partition, -1 where none
     dist: np.ndarray  # float32 (n, k): squared L2, inf where none
     rows: np.ndarray  # ROW_DTYPE (n, k): image id and keypoint of each row
+    cpu_s: float = 0.0  # CPU seconds the search took where it ran (the paper's summed CPU)
 
     @property
     def nbytes(self) -> int:

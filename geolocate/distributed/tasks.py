@@ -191,12 +191,29 @@ class SearchJob:
     checks: np.ndarray  # int32: each feature's share of the budget
 
 
-def search_index(job: SearchJob, site: Site, k: int) -> PartitionHits:
-    """Search one partition or cell index, loaded into (or found in) this worker's cache.
+def resident_index(ref: parts.IndexRef, site: Site) -> LoadedIndex:
+    """The index ``ref`` names, from this worker's cache or loaded from its verified folder.
 
     A damaged index fails its manifest check on load and is refused (CorruptIndex naming
     it), never searched.
     """
+    assert ref.path is not None and ref.manifest is not None
+    state = _worker_state()
+    folder = site.path / ref.path
+    manifest = ref.manifest
+    try:
+        if state is not None:
+            state.ensure(site)
+            return state.index(ref.key, ref.label, folder, manifest)
+        return _LOCAL_CACHE.get(ref.key, lambda: LoadedIndex(folder, manifest))
+    except CorruptIndex as exc:
+        raise CorruptIndex(
+            f"{ref.label} refused: {exc}; rebuild it with `geolocate index build`"
+        ) from None
+
+
+def search_index(job: SearchJob, site: Site, k: int) -> PartitionHits:
+    """Search one partition or cell index resident on this worker (see :func:`resident_index`)."""
     ref = job.ref
     if ref.path is None or ref.manifest is None or ref.n_features == 0:
         return PartitionHits(
@@ -206,18 +223,9 @@ def search_index(job: SearchJob, site: Site, k: int) -> PartitionHits:
             np.full((len(job.q_idx), k), np.inf, np.float32),
             np.zeros((len(job.q_idx), k), ROW_DTYPE),
         )
-    state = _worker_state()
-    folder = site.path / ref.path
-    manifest = ref.manifest
-    try:
-        if state is not None:
-            state.ensure(site)
-            index = state.index(ref.key, ref.label, folder, manifest)
-        else:
-            index = _LOCAL_CACHE.get(ref.key, lambda: LoadedIndex(folder, manifest))
-    except CorruptIndex as exc:
-        raise CorruptIndex(
-            f"{ref.label} refused: {exc}; rebuild it with `geolocate index build`"
-        ) from None
+    index = resident_index(ref, site)
+    started = time.thread_time()
     hits = search_partition(index, ref.number, job.desc, np.arange(len(job.q_idx)), job.checks, k)
-    return PartitionHits(ref.number, job.q_idx, hits.row_idx, hits.dist, hits.rows)
+    return PartitionHits(
+        ref.number, job.q_idx, hits.row_idx, hits.dist, hits.rows, time.thread_time() - started
+    )

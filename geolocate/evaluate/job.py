@@ -75,7 +75,10 @@ def run_evaluation(
         )
     with ws.engine.connect() as conn:
         col = collections.require(conn, ws.collection)
-        set_id = cellsets.get(conn, col, options.cell_set_id).id
+        search = options.query.search
+        set_id = (
+            None if search.placement != "cells" else cellsets.get(conn, col, options.cell_set_id).id
+        )
     params = {
         "queries": source,
         "queries_sha256": _digest(source),
@@ -90,6 +93,8 @@ def run_evaluation(
         "skipped": [str(s) for s in skipped],
         **(extra_params or {}),
     }
+    if search.placement != "cells":  # the engine (scheduler) changes no answer: not a key
+        params["search"] = {k: v for k, v in asdict(search).items() if k != "scheduler"}
     if not overwrite:
         with ws.engine.connect() as conn:
             stored = runs.find_reusable(conn, ws.collection, label, params)

@@ -58,6 +58,14 @@ class EvalOptions:
             raise InvalidOption("prior_radius_m", radius, "must be a positive number of metres")
         if self.workers < 1:
             raise InvalidOption("workers", self.workers, "must be at least 1")
+        scheduler = self.query.search.scheduler or ""
+        if scheduler.startswith("local:") and self.workers > 1:
+            raise InvalidOption(
+                "workers",
+                self.workers,
+                f"query processes cannot share a {scheduler} cluster (each would start its "
+                "own): start one with `geolocate cluster start` and use --scheduler cluster",
+            )
 
 
 @dataclass
@@ -65,7 +73,7 @@ class Evaluation:
     outcomes: list[Outcome]
     summary: Summary
     ablation: dict[str, dict[str, Any]] | None  # stage -> {recall, precision}
-    cell_set_id: int
+    cell_set_id: int | None
 
 
 def simulated_prior(case: QueryCase, radius_m: float, seed: int, ordinal: int) -> priors.Prior:
@@ -98,7 +106,7 @@ def evaluate(
         exhaustive=options.query.exhaustive or options.ablate,
     )
     localizer = Localizer(ws, query_options, options.cell_set_id)
-    set_id = int(localizer.cell_set_id)
+    set_id = localizer.cell_set_id  # None: a partition set (ikdt/dkdt) was searched
     match_ids = _match_ids(ws, localizer.collection.id, cases)
     progress(Event(TASK, total=len(cases)))
     done: dict[int, tuple[Outcome, dict[str, list[Hit]] | None]] = {}
@@ -169,7 +177,7 @@ def _one(
 
 
 # A query process's Localizer, kept across its tasks so each index is loaded once there.
-_worker_localizers: dict[tuple[str, str, int], Localizer] = {}
+_worker_localizers: dict[tuple[str, str, int | None], Localizer] = {}
 
 
 def _task(
@@ -179,7 +187,7 @@ def _task(
     collection: str,
     query_options: QueryOptions,
     options: EvalOptions,
-    set_id: int,
+    set_id: int | None,
 ) -> tuple[int, tuple[Outcome, dict[str, list[Hit]] | None]]:
     ordinal, case, ids = task
     key = (url, collection, set_id)

@@ -7,26 +7,25 @@ indexes, so a batch of queries loads each index once (within the memory budget).
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
+from sqlalchemy import Connection
 
 from geolocate.catalogue import cellsets, collections, images
 from geolocate.catalogue.images import Place
 from geolocate.errors import InvalidOption, NotReady, RejectedItem
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
-from geolocate.index import build as index_build
-from geolocate.index.cache import IndexCache
-from geolocate.index.flann import IndexParams
-from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
 from geolocate.parallel import workers_or_all
 from geolocate.query import notes as prior_notes
-from geolocate.query.match import CellStats, CellVotes, ImageMatch, MatchParams, search_cell, verify
+from geolocate.query.match import CellStats, CellVotes, ImageMatch, MatchParams, verify
 from geolocate.query.pool import Estimate, PoolParams, Ranked, estimate, pool, rank
 from geolocate.query.prior import Prior
+from geolocate.query.searchers import SearchOptions, Traffic, open_searcher
 from geolocate.query.verify import StopRule, pool_candidates, verify_pooled
 from geolocate.words import plural
 from geolocate.workspace import Workspace
@@ -51,6 +50,7 @@ class QueryOptions:
     verify: str = "pooled"
     exhaustive: bool = False  # pooled: verify every candidate, in the prior or not
     threads: int = 0  # for kNN and RANSAC within one query (0: all cores)
+    search: SearchOptions = field(default_factory=SearchOptions)  # placement and engine
 
 
 @dataclass
@@ -71,7 +71,9 @@ class QueryResult:
     per_cell: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
     verified: dict[int, tuple[ImageMatch, list[int]]] = field(default_factory=dict)
     places: dict[int, Place] = field(default_factory=dict)
+    placement: str = "cells"
     ransac_runs: int = 0  # images verified (one fundamental-matrix RANSAC each)
+    traffic: Traffic = field(default_factory=Traffic)  # what the search cost the engine
 
     def __repr__(self) -> str:  # the arrays it holds would print for pages
         est = self.estimate
@@ -125,6 +127,14 @@ class QueryResult:
                     for c, s in self.cell_stats.items()
                 },
                 "ransac_runs": self.ransac_runs,
+                "search": {
+                    "placement": self.placement,
+                    "feature_copies": self.traffic.feature_copies,
+                    "bytes_shipped": self.traffic.bytes_shipped,
+                    "indexes": self.traffic.indexes,
+                    "leaves_per_feature": round(self.traffic.mean_leaves, 3),
+                    "cpu_seconds": round(self.traffic.cpu_s, 4),
+                },
                 "margin": self.estimate.margin,
                 "strength": self.estimate.strength,
             }
@@ -145,30 +155,25 @@ class Localizer:
         self.engine = ws.engine
         self.data_dir = ws.data_dir
         self.options = options
+        self.by_cells = options.search.placement == "cells"
         with ws.engine.connect() as conn:
             self.collection = collections.require(conn, ws.collection)
             self.collection.require_features()
-            cell_set = cellsets.get(conn, self.collection, cell_set_id)
-            cells = [cell for cell, _ in cellsets.cells(conn, cell_set.id)]
-            if not cells:
-                raise NotReady(
-                    f"collection {ws.collection!r} has no cells",
-                    step="cells build",
-                    collection=ws.collection,
-                )
-            if not cellsets.indexed(conn, cells):
-                raise NotReady(
-                    f"collection {ws.collection!r} has no cell indexes",
-                    step="index build",
-                    collection=ws.collection,
-                )
+            self.cell_set_id = self._check_cells(conn, cell_set_id) if self.by_cells else None
             self.extent = collections.extent(conn, self.collection)
-        self.cell_set_id = cell_set.id
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
-        self.cache = IndexCache(options.memory_budget)
         if options.verify not in VERIFY:
             raise InvalidOption("verify", options.verify, f"must be one of {', '.join(VERIFY)}")
+        self._stack = ExitStack()
+        self.searcher = open_searcher(
+            ws,
+            self.collection.id,
+            options.search,
+            options.match,
+            options.memory_budget,
+            self._stack,
+        )
         threads = workers_or_all(options.threads)
         self._threads = ThreadPoolExecutor(threads) if threads > 1 else None
         self._ransac_runs = 0
@@ -183,7 +188,7 @@ class Localizer:
         timings["features"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        cells, missing = self._cells(prior)
+        cells, missing = self._cells(prior) if self.by_cells else ([], [])
         timings["cells"] = time.perf_counter() - t
         if missing:
             shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
@@ -191,25 +196,17 @@ class Localizer:
                 f"{len(missing)} of {len(cells) + len(missing)} cells to search have no index "
                 f"and were not searched ({shown}): build them with `geolocate index build`"
             )
-        elif not cells and prior is not None:
+        elif not cells and prior is not None and self.cell_set_id is not None:
             with self.engine.connect() as conn:
                 notes.append(prior_notes.no_cell(conn, self.cell_set_id, self.ws.collection, prior))
         if warning := prior_notes.swapped(prior, self.extent, self.ws.collection):
             notes.append(warning)
 
         t = time.perf_counter()
-        indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
-        timings["load"] = time.perf_counter() - t
-        t = time.perf_counter()
-        params = self.options.match
-        searched = dict(
-            zip(
-                cells,
-                self._map(lambda ci: search_cell(ci[1], query, params), indexes),
-                strict=True,
-            )
-        )
-        timings["match"] = time.perf_counter() - t
+        searched, traffic = self.searcher.votes(query, cells, notes, self._map)
+        load_s = getattr(self.searcher, "load_s", 0.0)
+        timings["load"] = load_s
+        timings["match"] = time.perf_counter() - t - load_s
 
         t = time.perf_counter()
         if self.options.verify == "per-cell":
@@ -241,6 +238,8 @@ class Localizer:
             ransac_runs=self._ransac_runs,
             verified=verified,
             places=places,
+            placement=self.options.search.placement,
+            traffic=traffic,
         )
 
     def _map(self, fn: Callable[[T], R], items: list[T]) -> list[R]:
@@ -276,26 +275,28 @@ class Localizer:
         )
         return {m.image_id: (m, c.cells) for c, m in done}, places
 
-    def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
-        def load() -> LoadedIndex:
-            try:
-                return index_build.load(self.engine, self.data_dir, cell_id)
-            except CorruptIndex as exc:
-                # Never use a damaged index: rebuild it from the feature store, then load.
-                notes.append(f"cell {cell_id}: {exc}; rebuilt")
-                with self.engine.connect() as conn:
-                    row = index_build.index_rows(conn, [cell_id]).get(cell_id)
-                params: Params = params_from_dict(row.params) if row else IndexParams()
-                index_build.build_cell(
-                    self.ws.url, self.data_dir, self.collection.id, cell_id, "damaged", params
-                )
-                return index_build.load(self.engine, self.data_dir, cell_id)
-
-        return self.cache.get(cell_id, load)
+    def _check_cells(self, conn: Connection, cell_set_id: int | None) -> int:
+        """The cell set to search; NotReady while it has no cells or no index."""
+        cell_set = cellsets.get(conn, self.collection, cell_set_id)
+        cells = [cell for cell, _ in cellsets.cells(conn, cell_set.id)]
+        if not cells:
+            raise NotReady(
+                f"collection {self.ws.collection!r} has no cells",
+                step="cells build",
+                collection=self.ws.collection,
+            )
+        if not cellsets.indexed(conn, cells):
+            raise NotReady(
+                f"collection {self.ws.collection!r} has no cell indexes",
+                step="index build",
+                collection=self.ws.collection,
+            )
+        return cell_set.id
 
     def _cells(self, prior: Prior | None) -> tuple[list[int], list[int]]:
         """(indexed, not indexed) cells of the set that intersect the prior (all of them
         without one), through ``cells_for_prior``."""
+        assert self.cell_set_id is not None
         with self.engine.connect() as conn:
             found = cellsets.cells_for_prior(
                 conn,
@@ -316,8 +317,20 @@ class Localizer:
                 prior.radius_m if prior else 0.0,
             )
 
+    @property
+    def retries(self) -> list[str]:
+        """Searches the cluster ran again because the worker holding them died."""
+        executor = getattr(self.searcher, "executor", None)
+        return [str(r) for r in executor.retries] if executor is not None else []
+
+    def __enter__(self) -> "Localizer":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
-        self.cache.clear()
+        self._stack.close()  # the searcher: its cache, or its executor (a LocalCluster ends)
         if self._threads is not None:
             self._threads.shutdown()
             self._threads = None

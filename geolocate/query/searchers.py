@@ -1,0 +1,255 @@
+"""Where a query's features are searched: the seam between the query and the engines.
+
+A searcher turns one query's features into votes (:class:`~geolocate.query.match.CellVotes`)
+keyed by what it searched. Verification (F-RANSAC), pooling and the post-filter to the prior
+then run in the querying process (the *root*) the same way for every searcher, so the
+answers differ only where the neighbours do:
+
+- :class:`LocalCells` — the first paper on one machine: each cell's index is loaded here
+  (an LRU cache within the memory budget; a damaged one is rebuilt) and searched on the
+  query's threads.
+- :class:`ClusterCells` — the same cells on a Dask cluster: each cell is searched, and its
+  neighbours filtered and voted, on the worker that owns it (rendezvous hashing over the
+  current workers), where its index stays resident. Same indexes, same searches: the local
+  answers exactly.
+- :class:`Partitioned` — the kd-tree paper's IKdt and DKdt over a partition set: each query
+  feature goes to all M partitions (IKdt) or to the leaves its top tree reaches within S_t
+  (DKdt), the budget B shared by the indexes it visits; the neighbours merge into the best
+  N per feature and are filtered and voted once, keyed :data:`PARTITIONS`.
+"""
+
+import time
+from collections.abc import Callable
+from contextlib import ExitStack, closing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from sqlalchemy import Engine
+
+from geolocate.distributed import partitions as parts
+from geolocate.distributed.executor import Executor, open_executor
+from geolocate.distributed.roots import OpenSet, cell_refs, open_set, prefer_owner, search_visits
+from geolocate.distributed.site import Site, make_site
+from geolocate.distributed.tasks import resident_index
+from geolocate.errors import InvalidOption, NotReady
+from geolocate.index import build as index_build
+from geolocate.index.cache import IndexCache
+from geolocate.index.flann import IndexParams
+from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
+from geolocate.query.match import CellVotes, MatchParams, candidates, correspondences, search_cell
+from geolocate.workspace import Workspace
+
+PARTITIONS = 0  # the key of a partition set's votes (cell ids start at 1)
+# How a query fans work out over its threads (the Localizer's map).
+Map = Callable[[Callable[[Any], Any], list[Any]], list[Any]]
+
+
+@dataclass
+class Traffic:
+    """What one query cost the engine: the kd-tree paper's per-query measures."""
+
+    feature_copies: int = 0  # query features sent to an index (a feature in L leaves: L)
+    bytes_shipped: int = 0  # descriptor bytes sent to workers
+    indexes: int = 0  # indexes searched
+    cpu_s: float = 0.0  # CPU seconds of the searches, summed over where they ran
+    mean_leaves: float = 0.0  # indexes visited per query feature
+
+
+class Searcher(Protocol):
+    def votes(
+        self, query: np.ndarray, cells: list[int], notes: list[str], fan: Map
+    ) -> tuple[dict[int, CellVotes], Traffic]:
+        """Votes of ``query`` (FEATURE_DTYPE) in ``cells`` (ignored by a partition set)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class LocalCells:
+    """Cells searched in this process; their indexes kept loaded within ``memory_budget``."""
+
+    engine: Engine
+    data_dir: Path
+    url: str
+    collection_id: int
+    params: MatchParams
+    memory_budget: int
+    cache: IndexCache = field(init=False)
+    load_s: float = 0.0  # loading time of the last query (its "load" stage)
+
+    def __post_init__(self) -> None:
+        self.cache = IndexCache(self.memory_budget)
+
+    def votes(
+        self, query: np.ndarray, cells: list[int], notes: list[str], fan: Map
+    ) -> tuple[dict[int, CellVotes], Traffic]:
+        t = time.perf_counter()
+        indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
+        self.load_s = time.perf_counter() - t
+        t = time.thread_time()
+        found = fan(lambda ci: search_cell(ci[1], query, self.params), indexes)
+        n = len(query) * len(cells)
+        traffic = Traffic(n, 0, len(cells), time.thread_time() - t, float(len(cells)))
+        return dict(zip(cells, found, strict=True)), traffic
+
+    def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
+        def load() -> LoadedIndex:
+            try:
+                return index_build.load(self.engine, self.data_dir, cell_id)
+            except CorruptIndex as exc:
+                # Never use a damaged index: rebuild it from the feature store, then load.
+                notes.append(f"cell {cell_id}: {exc}; rebuilt")
+                with self.engine.connect() as conn:
+                    row = index_build.index_rows(conn, [cell_id]).get(cell_id)
+                params: Params = params_from_dict(row.params) if row else IndexParams()
+                index_build.build_cell(
+                    self.url, self.data_dir, self.collection_id, cell_id, "damaged", params
+                )
+                return index_build.load(self.engine, self.data_dir, cell_id)
+
+        return self.cache.get(cell_id, load)
+
+    def close(self) -> None:
+        self.cache.clear()
+
+
+@dataclass(frozen=True)
+class CellJob:
+    """One cell to search for one query on a worker (the query's features travel, the
+    cell's index does not)."""
+
+    ref: parts.IndexRef
+    query: np.ndarray  # FEATURE_DTYPE
+
+
+def vote_cell(job: CellJob, site: Site, params: MatchParams) -> tuple[int, CellVotes, float]:
+    """A worker's part of the cells placement: kNN, filters and votes of one cell."""
+    t = time.thread_time()
+    found = search_cell(resident_index(job.ref, site), job.query, params)
+    return job.ref.owner_id, found, time.thread_time() - t
+
+
+@dataclass
+class ClusterCells:
+    """Cells searched on the executor's workers, each where it is resident."""
+
+    executor: Executor
+    site: Site
+    engine: Engine
+    params: MatchParams
+
+    def votes(
+        self, query: np.ndarray, cells: list[int], notes: list[str], fan: Map
+    ) -> tuple[dict[int, CellVotes], Traffic]:
+        refs = [r for r in cell_refs(self.engine, cells) if r.n_features > 0]
+        jobs = [CellJob(ref, query) for ref in refs]
+        done = self.executor.map(
+            vote_cell,
+            jobs,
+            self.site,
+            self.params,
+            label=lambda j: j.ref.label,
+            prefer=prefer_owner(self.executor),
+        )
+        found: dict[int, CellVotes] = {}
+        cpu = 0.0
+        for cell_id, cell_votes, cpu_s in done:
+            found[cell_id] = cell_votes
+            cpu += cpu_s
+        shipped = len(jobs) * int(query.nbytes)
+        traffic = Traffic(len(query) * len(jobs), shipped, len(jobs), cpu, float(len(jobs)))
+        return {c: found[c] for c in cells if c in found}, traffic
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class Partitioned:
+    """A partition set (IKdt or DKdt) searched on the executor with budget B (and S_t)."""
+
+    executor: Executor
+    site: Site
+    opened: OpenSet
+    params: MatchParams
+    budget: int
+    st: float
+
+    def votes(
+        self, query: np.ndarray, cells: list[int], notes: list[str], fan: Map
+    ) -> tuple[dict[int, CellVotes], Traffic]:
+        desc = np.ascontiguousarray(query["desc"])
+        visits = self.opened.visits(desc, self.budget, self.st)
+        cpu: list[float] = []
+        merged = search_visits(
+            self.executor, self.site, self.opened.refs, desc, visits, self.params.k, cpu
+        )
+        corr, stats = correspondences(query, merged.rows, merged.db_key, merged.dist, self.params)
+        copies = len(visits.q_idx)
+        traffic = Traffic(
+            copies,
+            copies * desc.shape[1],
+            len(visits.partitions()),
+            sum(cpu),
+            copies / max(1, len(query)),
+        )
+        return {PARTITIONS: CellVotes(corr, candidates(corr, self.params), stats)}, traffic
+
+    def close(self) -> None:
+        pass
+
+
+PLACEMENTS = ("cells", "ikdt", "dkdt")
+DEFAULT_ST = 12.0  # descriptor units (0-255): the paper's 0.025 on unit-norm SIFT, times 512
+
+
+@dataclass(frozen=True)
+class SearchOptions:
+    """Where a query searches: the placement, its engine and the kd-tree paper's knobs."""
+
+    placement: str = "cells"  # cells | ikdt | dkdt
+    scheduler: str | None = None  # None: this process (cells) or inline (ikdt/dkdt)
+    leaves: int | None = None  # ikdt/dkdt: M of the partition set (None: the newest)
+    budget: int | None = None  # B, checks per query feature shared by its visits
+    st: float = DEFAULT_ST  # dkdt: S_t
+
+
+def open_searcher(
+    ws: Workspace,
+    collection_id: int,
+    options: SearchOptions,
+    params: MatchParams,
+    memory_budget: int,
+    stack: ExitStack,
+) -> Searcher:
+    """The searcher ``options`` asks for; an executor it opens is closed with ``stack``."""
+    if options.placement not in PLACEMENTS:
+        raise InvalidOption(
+            "placement", options.placement, f"must be one of {', '.join(PLACEMENTS)}"
+        )
+    if options.placement == "cells" and options.scheduler is None:
+        return stack.enter_context(
+            closing(
+                LocalCells(ws.engine, ws.data_dir, ws.url, collection_id, params, memory_budget)
+            )
+        )
+    site = make_site(ws.data_dir, ws.url)
+    executor = stack.enter_context(open_executor(options.scheduler, 1, site))
+    if options.placement == "cells":
+        return ClusterCells(executor, site, ws.engine, params)
+    with ws.engine.connect() as conn:
+        row = parts.latest_ready(conn, collection_id, options.placement, options.leaves)
+    if row is None:
+        m = f" with {options.leaves} leaves" if options.leaves else ""
+        raise NotReady(
+            f"collection {ws.collection!r} has no {options.placement} partition set{m}",
+            step="index build",
+            collection=ws.collection,
+        )
+    budget = options.budget if options.budget is not None else params.checks
+    return Partitioned(
+        executor, site, open_set(ws.engine, ws.data_dir, row.id), params, budget, options.st
+    )

@@ -1,0 +1,165 @@
+"""Queries on a real Dask LocalCluster over the real Lund photos: the cells placement
+answers as the local engine does, IKdt and DKdt from the command line, a worker killed
+between queries of a batch changes no answer, a missing partition set is one message."""
+
+import json
+import logging
+import os
+import shutil
+import signal
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from distributed import LocalCluster
+from flow import cli
+from photos import shared_data
+from sqlalchemy import Engine
+
+from geolocate.database import make_engine
+from geolocate.distributed.worker import resident_report
+from geolocate.evaluate.metrics import metres
+from geolocate.ingest.pipeline import IngestOptions, ingest
+from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
+from geolocate.query.searchers import SearchOptions
+from geolocate.workspace import Workspace
+
+
+@pytest.fixture(scope="module")
+def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignore[no-untyped-def]
+    """Lund's database photos with cells, cell indexes and IKdt/DKdt sets of 4 partitions."""
+    url = module_db_url
+    data = Path(tempfile.mkdtemp(prefix="gldq-", dir="/tmp"))
+    engine = make_engine(url)
+    summary = ingest(
+        Workspace(engine, data, "lund"),
+        [shared_data() / "lund" / "manifest.csv"],
+        IngestOptions(role="db", workers=2, max_features=500),
+    )
+    assert summary.failures == []
+    for args in (
+        ("cells", "build", "-c", "lund", "--n-max", "6"),
+        ("index", "build", "-c", "lund"),
+        ("index", "build", "-c", "lund", "--placement", "ikdt", "-m", "4"),
+        ("index", "build", "-c", "lund", "--placement", "dkdt", "-m", "4"),
+    ):
+        made = cli(url, data, *args)
+        assert made.exit_code == 0, made.output
+    try:
+        yield url, data, engine
+    finally:
+        engine.dispose()
+        shutil.rmtree(data, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[LocalCluster]:
+    found = LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        silence_logs=logging.ERROR,
+    )
+    try:
+        yield found
+    finally:
+        found.close()
+
+
+def queries() -> list[tuple[Path, float, float]]:
+    root = shared_data() / "lund"
+    rows = [line.split(",") for line in (root / "manifest.csv").read_text().splitlines()[1:]]
+    return [(root / r[0], float(r[1]), float(r[2])) for r in rows if r[-1] == "query"]
+
+
+def answers(results: list[QueryResult]) -> list[tuple[object, ...]]:
+    return [
+        (
+            tuple((r.image_id, r.inliers, r.votes) for r in res.ranked),
+            res.estimate.lat,
+            res.estimate.lon,
+            res.estimate.confidence,
+        )
+        for res in results
+    ]
+
+
+def localize_all(ws: Workspace, search: SearchOptions) -> list[QueryResult]:
+    with Localizer(ws, QueryOptions(search=search, threads=1)) as localizer:
+        return [localizer.localize(photo) for photo, _, _ in queries()]
+
+
+def test_cells_on_the_cluster_answer_as_the_local_engine(lund, cluster) -> None:  # type: ignore[no-untyped-def]
+    _url, data, engine = lund
+    ws = Workspace(engine, data, "lund")
+    local = localize_all(ws, SearchOptions())
+    remote = localize_all(ws, SearchOptions(scheduler=str(cluster.scheduler_address)))
+    assert answers(remote) == answers(local)
+    assert all(r.traffic.bytes_shipped > 0 for r in remote)  # it did search on the workers
+    right = sum(
+        metres(r.estimate.lat, r.estimate.lon, lat, lon) <= 80
+        for r, (_, lat, lon) in zip(remote, queries(), strict=True)
+        if r.estimate.lat is not None
+    )
+    assert right == len(queries())
+
+
+def test_ikdt_and_dkdt_from_the_command_line(lund, cluster) -> None:  # type: ignore[no-untyped-def]
+    url, data, _engine = lund
+    photo, lat, lon = queries()[0]
+    copies = {}
+    for placement in ("ikdt", "dkdt"):
+        run = cli(
+            url, data, "query", str(photo), "-c", "lund", "--placement", placement,
+            "-m", "4", "--budget", "256", "--scheduler", str(cluster.scheduler_address),
+            "--json", "--explain",
+        )  # fmt: skip
+        assert run.exit_code == 0, run.output
+        body = json.loads(run.stdout)
+        assert metres(body["estimate"]["lat"], body["estimate"]["lon"], lat, lon) <= 80
+        search = body["explain"]["search"]
+        assert search["placement"] == placement
+        copies[placement] = search["feature_copies"]
+        n = body["explain"]["features"]
+        if placement == "ikdt":  # every feature to every partition
+            assert search["feature_copies"] == 4 * n and search["leaves_per_feature"] == 4
+        else:  # the leaves within S_t: at least one, here fewer than all
+            assert n <= search["feature_copies"] < 4 * n
+    assert copies["dkdt"] < copies["ikdt"]
+
+
+def test_a_missing_partition_set_names_the_command(lund) -> None:  # type: ignore[no-untyped-def]
+    url, data, _engine = lund
+    photo, _, _ = queries()[0]
+    run = cli(url, data, "query", str(photo), "-c", "lund", "--placement", "ikdt", "-m", "7")
+    assert run.exit_code == 1, run.output
+    assert "collection 'lund' has no ikdt partition set with 7 leaves" in run.output
+    assert "geolocate index build" in run.output
+
+
+def test_a_worker_killed_between_queries_changes_no_answer(lund) -> None:  # type: ignore[no-untyped-def]
+    _url, data, engine = lund
+    ws = Workspace(engine, data, "lund")
+    undisturbed = localize_all(ws, SearchOptions(placement="dkdt", leaves=4))
+    own = LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        silence_logs=logging.ERROR,
+    )
+    try:
+        search = SearchOptions(placement="dkdt", leaves=4, scheduler=str(own.scheduler_address))
+        with Localizer(ws, QueryOptions(search=search, threads=1)) as localizer:
+            photos = [photo for photo, _, _ in queries()]
+            got = [localizer.localize(p) for p in photos[:3]]
+            client = localizer.searcher.executor.client  # type: ignore[attr-defined]
+            held = {a: r["indexes"] for a, r in client.run(resident_report).items()}
+            victim = next(a for a, indexes in held.items() if indexes)
+            os.kill(client.run(os.getpid, workers=[victim])[victim], signal.SIGKILL)
+            got += [localizer.localize(p) for p in photos[3:]]
+    finally:
+        own.close()
+    assert answers(got) == answers(undisturbed)
