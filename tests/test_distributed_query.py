@@ -19,6 +19,7 @@ from sqlalchemy import Engine
 
 from geolocate.database import make_engine
 from geolocate.distributed.worker import resident_report
+from geolocate.errors import ClusterError
 from geolocate.evaluate.metrics import metres
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
@@ -163,3 +164,23 @@ def test_a_worker_killed_between_queries_changes_no_answer(lund) -> None:  # typ
     finally:
         own.close()
     assert answers(got) == answers(undisturbed)
+
+
+def test_the_scheduler_gone_between_queries_is_one_error_naming_it(lund) -> None:  # type: ignore[no-untyped-def]
+    from geolocate.distributed import cluster as local_cluster
+
+    _url, data, engine = lund
+    ws = Workspace(engine, data, "lund")
+    record = local_cluster.start(data, 1)
+    try:
+        search = SearchOptions(placement="ikdt", leaves=4, scheduler=record.address)
+        with Localizer(ws, QueryOptions(search=search, threads=1)) as localizer:
+            photos = [photo for photo, _, _ in queries()]
+            assert localizer.localize(photos[0]).ranked
+            os.kill(record.scheduler_pid, signal.SIGKILL)
+            with pytest.raises(ClusterError) as lost:
+                localizer.localize(photos[1])
+        assert str(lost.value).startswith(f"lost the Dask scheduler at {record.address}")
+        assert "the job is incomplete" in str(lost.value)
+    finally:
+        local_cluster.stop(data)

@@ -26,7 +26,7 @@ from geolocate.cli.options import (
     Verbose,
 )
 from geolocate.cli.progress import Reporter
-from geolocate.errors import ConfigError, GeolocateError, RejectedItem
+from geolocate.errors import ClusterError, ConfigError, GeolocateError, RejectedItem
 from geolocate.evaluate.metrics import metres
 from geolocate.ingest.exif import gps_position
 from geolocate.ingest.sources import IMAGE_SUFFIXES
@@ -161,8 +161,8 @@ def query(
                     raise RejectedItem("missing", f"{path}: no such photo")
                 result = localizer.localize(path, the_prior)
             except (RejectedItem, GeolocateError) as exc:
-                if batch is None:
-                    raise
+                if batch is None or isinstance(exc, ClusterError):
+                    raise  # a lost cluster ends the batch: the rest would fail alike
                 failed += 1
                 _failed(path, exc, as_json)
                 continue

@@ -102,8 +102,15 @@ class DaskExecutor:
     retries: list[Retry] = field(default_factory=list)
 
     def workers(self) -> dict[str, str]:
-        info = self.client.scheduler_info(n_workers=-1)["workers"]
-        return {str(w.get("name", addr)): addr for addr, w in info.items()}
+        # A client whose scheduler died answers with an empty dict (after its reconnection
+        # attempts): the job cannot go on.
+        info = self.client.scheduler_info(n_workers=-1) if self._alive() else {}
+        if "workers" not in info:
+            raise self._lost(0, None)
+        return {str(w.get("name", addr)): addr for addr, w in info["workers"].items()}
+
+    def _alive(self) -> bool:
+        return self.client.status in ("running", "connecting", "newly-created")
 
     def map(
         self,
@@ -113,6 +120,8 @@ class DaskExecutor:
         label: Callable[[T], str] = str,
         prefer: Callable[[T], Sequence[str]] | None = None,
     ) -> Iterator[R]:
+        if not self._alive():
+            raise self._lost(0, None)
         token = uuid.uuid4().hex[:8]
         name = getattr(fn, "__name__", "task").strip("_")
         futures = []
@@ -145,10 +154,11 @@ class DaskExecutor:
                 if not future.done():
                     future.cancel()
 
-    def _lost(self, done: int, total: int) -> SchedulerUnreachable:
+    def _lost(self, done: int, total: int | None) -> SchedulerUnreachable:
+        where = f" after {done} of {total} tasks" if total is not None else ""
         return SchedulerUnreachable(
-            f"lost the Dask scheduler at {self.address} after {done} of {total} tasks: the job "
-            "is incomplete (run it again: finished items are kept)"
+            f"lost the Dask scheduler at {self.address}{where}: the job is incomplete (run it "
+            "again: finished items are kept)"
         )
 
     def _note_retries(self, labels: dict[str, str]) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from geolocate.catalogue import images
 from geolocate.database import make_engine, parse_url
-from geolocate.errors import GeolocateError, InvalidOption, RejectedItem
+from geolocate.errors import ClusterError, GeolocateError, InvalidOption, RejectedItem
 from geolocate.evaluate import ablation
 from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
 from geolocate.evaluate.truth import QueryCase
@@ -166,6 +166,8 @@ def _one(
         if not case.photo.is_file():
             raise RejectedItem("missing", f"{case.photo}: no such photo")
         result = localizer.localize(case.photo, prior)
+    except ClusterError:
+        raise  # the engine is gone, not this query: the run is incomplete, never stored
     except (RejectedItem, GeolocateError) as exc:
         return _failed(case, prior, str(exc), time.perf_counter() - t, bool(ids)), None
     outcome = _outcome(case, prior, result, ids, time.perf_counter() - t)
