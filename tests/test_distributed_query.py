@@ -184,3 +184,22 @@ def test_the_scheduler_gone_between_queries_is_one_error_naming_it(lund) -> None
         assert "the job is incomplete" in str(lost.value)
     finally:
         local_cluster.stop(data)
+
+
+def test_schemes_compare_cells_with_ikdt_and_dkdt(lund) -> None:  # type: ignore[no-untyped-def]
+    url, data, _engine = lund
+    manifest = str(shared_data() / "lund" / "manifest.csv")
+    run = cli(
+        url, data, "evaluate", "-c", "lund", "--queries", manifest,
+        "--schemes", "single,ikdt:4,dkdt:2", "--json",
+    )  # fmt: skip
+    assert run.exit_code == 0, run.output
+    body = json.loads(run.stdout)
+    assert [r["scheme"] for r in body] == ["single", "ikdt:4", "dkdt:2"]
+    assert body[1]["set"]["set_label"].endswith("(ikdt, 4 trees)")
+    assert body[2]["set"]["n_cells"] == 2  # dkdt:2 was built for the comparison
+    for r in body:  # Lund's queries are all answerable: every scheme finds them
+        assert r["recall"]["1"] >= 0.9, r["scheme"]
+    bad = cli(url, data, "evaluate", "-c", "lund", "--queries", manifest, "--schemes", "ikdt:0")
+    assert bad.exit_code == 2
+    assert "--schemes must be some of dynamic, fixed, single, ikdt:M, dkdt:M" in bad.output

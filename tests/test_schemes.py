@@ -163,4 +163,4 @@ def test_bad_scheme_is_refused(db_url: URL, tmp_path: Path) -> None:
         db_url, tmp_path, "evaluate", "--queries", str(tmp_path), "--schemes", "dynamic,grid"
     )
     assert result.exit_code == 2
-    assert "--schemes must be some of dynamic, fixed, single (got 'dynamic,grid')" in result.output
+    assert "--schemes must be some of dynamic, fixed, single, ikdt:M, dkdt:M (got 'dynamic,grid')" in result.output

@@ -31,11 +31,11 @@ from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
 from geolocate.cli.stored_runs import print_compare, print_list
 from geolocate.database import open_catalogue
-from geolocate.errors import ConfigError, InvalidOption
+from geolocate.errors import ConfigError
 from geolocate.evaluate import runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.evaluate.schemes import SCHEMES
+from geolocate.evaluate.schemes import check_schemes
 from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, summary_rows
 from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import workers_or_all
@@ -141,7 +141,8 @@ def evaluate(
             "--schemes",
             help="Compare cell schemes on the same queries, one stored run each, some of "
             "dynamic,fixed,single (the current set; a fixed-radius grid at equal index "
-            "memory; one cell over everything). Builds missing baseline sets and indexes.",
+            "memory; one cell over everything), ikdt:M, dkdt:M (everything over M kd-trees, "
+            "--budget shared). Builds missing baseline sets and indexes.",
         ),
     ] = None,
     as_json: AsJson = False,
@@ -218,8 +219,8 @@ def evaluate(
     )
     options.validate()  # bad options before the question of which collection
     names = [s.strip() for s in (schemes or "").split(",") if s.strip()]
-    if schemes is not None and (not names or set(names) - set(SCHEMES)):
-        raise InvalidOption("schemes", schemes, f"must be some of {', '.join(SCHEMES)}")
+    if schemes is not None:
+        check_schemes(names)
     ws = Workspace.open(settings, collection)
     if schemes is not None:
         plot_dir = plot

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from geolocate.evaluate import plots
+from geolocate.errors import InvalidOption
+from geolocate.evaluate import partition_schemes, plots
 from geolocate.evaluate.baselines import SchemeSet, prepare_sets
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
@@ -32,6 +33,14 @@ from geolocate.progress import Progress, silent
 from geolocate.workspace import Workspace
 
 SCHEMES = ("dynamic", "fixed", "single")
+ALL_SCHEMES = "dynamic, fixed, single, ikdt:M, dkdt:M"
+
+
+def check_schemes(schemes: list[str]) -> None:
+    """InvalidOption unless each is a cell scheme or a partition scheme (ikdt:M, dkdt:M)."""
+    unknown = [s for s in schemes if s not in SCHEMES and partition_schemes.parse(s) is None]
+    if not schemes or unknown or len(set(schemes)) < len(schemes):
+        raise InvalidOption("schemes", ",".join(schemes), f"must be some of {ALL_SCHEMES}")
 
 
 @dataclass
@@ -66,12 +75,17 @@ def evaluate_schemes(
 
     Cell sets and indexes are built ``options.workers`` at a time.
     """
-    unknown = [s for s in schemes if s not in SCHEMES]
-    if not schemes or unknown:
-        from geolocate.errors import InvalidOption
-
-        raise InvalidOption("schemes", ",".join(schemes), f"must be some of {', '.join(SCHEMES)}")
-    chosen, notes = prepare_sets(ws, schemes, workers=options.workers, progress=progress)
+    check_schemes(schemes)
+    cell_schemes = [s for s in schemes if s in SCHEMES]
+    notes: list[str] = []
+    cells: dict[str, SchemeSet] = {}
+    if cell_schemes:
+        found, notes = prepare_sets(ws, cell_schemes, workers=options.workers, progress=progress)
+        cells = {item.scheme: item for item in found}
+    chosen = [
+        cells[s] if s in cells else partition_schemes.prepare(ws, s, options, progress)
+        for s in schemes
+    ]
     extra: dict[str, Any] = {}
     if isinstance(queries, Path):
         cases, skipped = load_queries(queries)
@@ -84,7 +98,9 @@ def evaluate_schemes(
         job = run_evaluation(
             ws,
             cases,
-            replace(options, cell_set_id=item.set_id),
+            replace(options, cell_set_id=item.set_id)
+            if item.scheme in SCHEMES
+            else partition_schemes.options_for(item.scheme, options),
             progress,
             label=run_label,
             out_dir=out_dir / item.scheme if out_dir is not None else None,

@@ -116,12 +116,14 @@ def comparison_rows(report: "SchemesReport") -> list[tuple[str, list[str]]]:
     st = [r.set.stats for r in runs]
     rows: list[tuple[str, list[str]]] = [
         ("run", [str(r.job.run_id) for r in runs]),
-        ("cell set", [f"{s['cell_set_id']} ({s['purpose']})" for s in st]),
+        ("cell set", [s.get("set_label") or f"{s['cell_set_id']} ({s['purpose']})" for s in st]),
         ("cells", [f"{s['n_cells']:,}" for s in st]),
         (
             "radius range",
             [
-                f"{s['min_radius_m']:,.0f} m"
+                "-"
+                if s["min_radius_m"] is None  # a partition set has no geography
+                else f"{s['min_radius_m']:,.0f} m"
                 if round(s["min_radius_m"]) == round(s["max_radius_m"])
                 else f"{s['min_radius_m']:,.0f} .. {s['max_radius_m']:,.0f} m"
                 for s in st
