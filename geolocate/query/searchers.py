@@ -203,7 +203,7 @@ class Partitioned:
 
 
 PLACEMENTS = ("cells", "ikdt", "dkdt")
-DEFAULT_ST = 12.0  # descriptor units (0-255): the paper's 0.025 on unit-norm SIFT, times 512
+DEFAULT_ST = 12.8  # descriptor units (0-255): the paper's 0.025 on unit-norm SIFT, times 512
 
 
 @dataclass(frozen=True)
