@@ -193,10 +193,10 @@ class _Load:
         self.outcome.timed("check", t)
         if staged:
             col = self._collection_from_staging()
+            self._clear_failures(col)  # every staged row now succeeds: new or present
             inserted = self._insert(col, staged)
             self.outcome.ingested += inserted
             self.outcome.present += staged - inserted
-            self._clear_failures(col)
         self._store_failures()
 
     # -- rows that Python checks ------------------------------------------------------
@@ -369,12 +369,15 @@ class _Load:
         )
         if self.cur.fetchone() is None:
             return
+        # Not the failed feature extraction of an image registered without features.
         self.cur.execute(
             sql.SQL(
                 "DELETE FROM ingest_failures f USING manifest_rows r "
-                "WHERE f.collection_id = %s AND f.path = %s || r.{}"
+                "WHERE f.collection_id = %(c)s AND f.path = %(prefix)s || r.{} "
+                "AND NOT EXISTS (SELECT 1 FROM images i WHERE i.collection_id = %(c)s "
+                "AND i.source_path = f.path AND i.n_features IS NULL)"
             ).format(self.staging.col("path")),
-            (col.id, self.layout.base_prefix),
+            {"c": col.id, "prefix": self.layout.base_prefix},
         )
 
     def _store_failures(self) -> None:

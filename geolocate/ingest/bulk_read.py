@@ -24,6 +24,7 @@ from geolocate.ingest.sources import (
     Tally,
     manifest_layout,
     manifest_row,
+    not_utf8,
 )
 from geolocate.ingest.sources import manifest_rows as parsed_rows
 
@@ -149,6 +150,8 @@ def rest_rows(layout: ManifestLayout, handle: BinaryIO, chunk: Chunk) -> Iterato
     text = io.TextIOWrapper(handle, encoding="utf-8", newline="")
     try:
         yield from parsed_rows(layout, text, chunk.first_line)
+    except UnicodeDecodeError:
+        raise not_utf8(layout.manifest) from None
     finally:
         text.detach()
 

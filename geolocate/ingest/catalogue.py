@@ -184,7 +184,9 @@ def commit_features(
         .scalars()
         .all()
     )
-    return _outcome(conn, collection_id, items, [*completed, *inserted])
+    outcome = _outcome(conn, collection_id, items, [*completed, *inserted])
+    clear_failures(conn, collection_id, outcome.present)  # stored with features before
+    return outcome
 
 
 def register_positions(
@@ -284,6 +286,9 @@ def record_failures_by_name(
 
 
 def clear_failures(conn: Connection, collection_id: int, paths: Sequence[str]) -> None:
+    """Forget the failures of paths that succeeded (one path form: absolute, as stored)."""
+    if not paths:
+        return
     conn.execute(
         text("DELETE FROM ingest_failures WHERE collection_id = :c AND path = ANY(:p)"),
         {"c": collection_id, "p": list(paths)},

@@ -280,8 +280,9 @@ def _not_done(
 ) -> list[Item]:
     """The items still to ingest: a path stored with features is present (unchanged photos
     cost no hash on a re-run); one whose failure is stored is skipped unless retried."""
-    with engine.connect() as conn:
+    with engine.begin() as conn:
         done = catalogue.stored_paths(conn, col.id, [i.path for i in items])
+        catalogue.clear_failures(conn, col.id, list(done))  # stored since they failed
         failed = (
             set()
             if options.retry_failed

@@ -9,8 +9,13 @@ are tested against. The rows left out are counted by role (:class:`Tally`).
 A path that leads outside the manifest's folder (``..``, absolute) is refused unless
 ``allow_outside`` is set, so a manifest from elsewhere cannot make the tool read arbitrary
 files.
+
+A file name that is not UTF-8 text (a Latin-1 byte, say) cannot be stored in the catalogue's
+text columns: it is refused as one failure, shown with its bytes escaped (``\\xe9``), and the
+rest of the folder lands. A manifest that is not UTF-8 text is one error naming its line.
 """
 
+import codecs
 import csv
 import math
 import os
@@ -95,7 +100,7 @@ def scan(
         elif source.is_file() and source.suffix.lower() == ".csv":
             yield from _manifest(source, allow_outside, role, tally)
         elif source.is_file() and source.suffix.lower() in IMAGE_SUFFIXES:
-            yield Item(path=str(source.resolve()))
+            yield _item(str(source.resolve()))
         else:
             check_sources([source])
 
@@ -111,13 +116,43 @@ def check_sources(sources: list[Path]) -> None:
             )
 
 
-def _folder(root: Path) -> Iterator[Item]:
+def shown(path: str) -> str:
+    """A path as UTF-8 text: bytes that are not UTF-8 (surrogate-escaped by the OS layer)
+    written as ``\\xNN``, so the path can be printed and stored."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def is_text(path: str) -> bool:
+    """Whether a path is UTF-8 text (the OS layer gives other bytes as lone surrogates)."""
+    try:
+        path.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _item(path: str) -> Item | BadRow:
+    """The photo at ``path``, or a bad row when its name is not UTF-8 text."""
+    if not is_text(path):
+        name = shown(path)
+        return BadRow(
+            name,
+            RejectedItem(
+                "file-name",
+                f"{name}: the file name is not UTF-8 text; rename it (e.g. with "
+                "convmv -f latin1 -t utf8) and ingest again",
+            ),
+        )
+    return Item(path=path)
+
+
+def _folder(root: Path) -> Iterator[Item | BadRow]:
     # The folder is resolved, the files are not: a broken link is reported by its own name.
     for dirpath, dirnames, filenames in os.walk(root.resolve()):
         dirnames.sort()
         for name in sorted(filenames):
             if Path(name).suffix.lower() in IMAGE_SUFFIXES:
-                yield Item(path=os.path.join(dirpath, name))
+                yield _item(os.path.join(dirpath, name))
 
 
 def manifest_number(row: dict[str, str], column: str, line: int, manifest: Path) -> float | None:
@@ -174,6 +209,11 @@ def manifest_layout(
     if wanted is not None:
         tally.role = wanted
     base = str(manifest.parent.resolve())
+    if not is_text(base):
+        raise ConfigError(
+            f"{shown(base)}: the manifest's folder name is not UTF-8 text; rename it and "
+            "ingest again"
+        )
     return ManifestLayout(manifest, header, base, allow_outside, wanted, tally)
 
 
@@ -184,19 +224,22 @@ def manifest_row(layout: ManifestLayout, row: dict[str, str], line: int) -> Item
         layout.tally.skipped[found or "(empty)"] += 1
         return None
     name = (row.get("path") or "").strip()
+    # Lexical (no syscalls: manifests can hold millions of rows); the absolute form, as
+    # images store it, so that a failure is cleared when the row later succeeds.
+    joined = os.path.normpath(os.path.join(layout.base, name)) if name else ""
     try:
-        if any(row.get(c) is None for c in REQUIRED_COLUMNS) or not name:
+        if any(row.get(c) is None for c in REQUIRED_COLUMNS):
             raise RejectedItem(
                 "manifest", f"{manifest}:{line}: row has fewer columns than the header"
             )
+        if not name:
+            raise RejectedItem("manifest", f"{manifest}:{line}: the path is empty")
         lat = manifest_number(row, "lat", line, manifest)
         lon = manifest_number(row, "lon", line, manifest)
         if lat is None or lon is None:
             raise RejectedItem("manifest", f"{manifest}:{line}: lat and lon are required")
         check_position(lat, lon, f"{manifest}:{line}")
-        # Lexical check (no syscalls: manifests can hold millions of rows); links
-        # inside the manifest's folder are trusted like the folder itself.
-        joined = os.path.normpath(os.path.join(layout.base, name))
+        # Links inside the manifest's folder are trusted like the folder itself.
         if not layout.allow_outside and not joined.startswith(layout.base_prefix):
             raise RejectedItem(
                 "outside-manifest",
@@ -211,7 +254,7 @@ def manifest_row(layout: ManifestLayout, row: dict[str, str], line: int) -> Item
             alt_m=manifest_number(row, "alt_m", line, manifest),
         )
     except RejectedItem as exc:
-        return BadRow(path=name or f"{manifest}:{line}", error=exc)
+        return BadRow(path=joined or f"{manifest}:{line}", error=exc)
 
 
 def manifest_rows(
@@ -225,10 +268,31 @@ def manifest_rows(
             yield found
 
 
+def not_utf8(manifest: Path) -> ConfigError:
+    """The error for a manifest that is not UTF-8 text, naming its first bad line."""
+    decoder = codecs.getincrementaldecoder("utf-8")()
+    line = 1
+    with open(manifest, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            try:
+                decoder.decode(block)
+            except UnicodeDecodeError as exc:
+                # exc.start counts from the bytes the decoder held back plus this block.
+                held = len(exc.object) - len(block)
+                line += block.count(b"\n", 0, max(0, exc.start - held))
+                break
+            line += block.count(b"\n")
+    where = f"{shown(str(manifest))}:{line}"
+    return ConfigError(f"{where}: not UTF-8 text (save the manifest as UTF-8)")
+
+
 def manifest_header(manifest: Path) -> list[str]:
     """The stripped column names of a manifest's header."""
-    with open(manifest, newline="", encoding="utf-8-sig") as handle:
-        return [c.strip() for c in next(csv.reader(handle), [])]
+    try:
+        with open(manifest, newline="", encoding="utf-8-sig") as handle:
+            return [c.strip() for c in next(csv.reader(handle), [])]
+    except UnicodeDecodeError:
+        raise not_utf8(manifest) from None
 
 
 def count_rows(manifest: Path, role: str | None) -> int:
@@ -244,16 +308,22 @@ def count_rows(manifest: Path, role: str | None) -> int:
             lines = sum(block.count(b"\n") for block in iter(lambda: handle.read(1 << 20), b""))
         return max(0, lines - 1)
     column = header.index("role")
-    with open(manifest, newline="", encoding="utf-8-sig") as handle:
-        rows = csv.reader(handle)
-        next(rows, None)
-        return sum(1 for row in rows if len(row) > column and row[column].strip() == wanted)
+    try:
+        with open(manifest, newline="", encoding="utf-8-sig") as handle:
+            rows = csv.reader(handle)
+            next(rows, None)
+            return sum(1 for row in rows if len(row) > column and row[column].strip() == wanted)
+    except UnicodeDecodeError:
+        raise not_utf8(manifest) from None
 
 
 def _manifest(
     manifest: Path, allow_outside: bool, role: str | None, tally: Tally
 ) -> Iterator[Item | BadRow]:
-    with open(manifest, newline="", encoding="utf-8-sig") as handle:
-        reader = csv.DictReader(handle)
-        layout = manifest_layout(manifest, reader.fieldnames, allow_outside, role, tally)
-        yield from manifest_rows(layout, handle, reader.line_num + 1)
+    try:
+        with open(manifest, newline="", encoding="utf-8-sig") as handle:
+            reader = csv.DictReader(handle)
+            layout = manifest_layout(manifest, reader.fieldnames, allow_outside, role, tally)
+            yield from manifest_rows(layout, handle, reader.line_num + 1)
+    except UnicodeDecodeError:
+        raise not_utf8(manifest) from None
