@@ -82,11 +82,42 @@ COMMENT ON VIEW cell_stats IS
     '(members changed since the index was built) or missing; index_backend: flann-kdtree or '
     'faiss-ivfsq8';
 
+-- A WGS84 prior in a metric SRID, clipped first to the surroundings of `area` (a WGS84
+-- geometry: what it will be tested against). A prior far larger than a collection (a
+-- whole-world box) degenerates in the transform to the collection's UTM zone; the clip keeps
+-- every point within `reach_m` of the area (with 10% and 1 km to spare: degrees taken short,
+-- UTM's scale), so no distance test up to reach_m changes. A prior inside it is kept as is.
+CREATE OR REPLACE FUNCTION prior_in_srid(
+    prior geometry, area geometry, reach_m double precision, srid integer
+) RETURNS geometry
+LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
+    WITH m AS (
+        SELECT (reach_m * 1.1 + 1000.0) / 110000.0 AS dlat,
+               ST_XMin(area) AS w, ST_YMin(area) AS s, ST_XMax(area) AS e, ST_YMax(area) AS n
+    ), b AS (
+        SELECT ST_MakeEnvelope(
+                   greatest(-180, w - dlon), greatest(-90, s - dlat),
+                   least(180, e + dlon), least(90, n + dlat), 4326) AS box
+        FROM m CROSS JOIN LATERAL (
+            SELECT dlat / cos(radians(least(89.0, greatest(abs(s), abs(n)) + dlat))) AS dlon
+        ) l
+    )
+    SELECT ST_Transform(
+               CASE WHEN ST_CoveredBy(prior, b.box) THEN prior
+                    ELSE ST_Intersection(prior, b.box) END, srid)
+    FROM b
+$$;
+COMMENT ON FUNCTION prior_in_srid(geometry, geometry, double precision, integer) IS
+    'a WGS84 prior transformed to a metric SRID after clipping it to reach_m around area '
+    '(a whole-world prior does not degenerate in a UTM zone)';
+
 -- Cells whose circles intersect a prior region (WGS84; SRID 0 is read as WGS84), of each
 -- collection's current set, or of one given set (`cell_set`, any purpose: baseline sets of
 -- `evaluate --schemes` too). Exact for circles: the prior is transformed into the
 -- collection's SRID and a cell matches when its centre lies within radius_m + within_m of
 -- it; `within_m` lets a circle prior stay a point and a radius (geolocate's query does so).
+-- The prior is clipped to the set's cells first (prior_in_srid): however large, it meets
+-- every cell it covers.
 DROP FUNCTION IF EXISTS cells_for_prior(geometry, text);
 CREATE OR REPLACE FUNCTION cells_for_prior(
     prior geometry,
@@ -104,24 +135,38 @@ RETURNS TABLE (
 )
 LANGUAGE sql STABLE PARALLEL SAFE AS $$
     WITH p AS (
-        SELECT CASE WHEN ST_SRID(prior) = 0 THEN ST_SetSRID(prior, 4326) ELSE prior END AS g
+        SELECT CASE WHEN ST_SRID(prior) = 0 THEN ST_SetSRID(prior, 4326)
+                    WHEN ST_SRID(prior) = 4326 THEN prior
+                    ELSE ST_Transform(prior, 4326) END AS g
+    ), sets AS (
+        SELECT c.id AS collection_id, c.srid, s.id AS set_id, s.version
+        FROM collections c
+        JOIN cell_sets s ON s.collection_id = c.id
+            AND s.id = coalesce(cell_set, current_cell_set(c.id))
+        WHERE (collection_name IS NULL OR c.name = collection_name)
+    ), t AS (
+        SELECT sets.*, prior_in_srid(p.g, a.area, a.r + within_m, sets.srid) AS g
+        FROM sets
+        CROSS JOIN p
+        CROSS JOIN LATERAL (
+            SELECT ST_SetSRID(ST_Extent(ST_Transform(cl.centre, 4326))::geometry, 4326) AS area,
+                   max(cl.radius_m) AS r
+            FROM cell_set_cells sc JOIN cells cl ON cl.id = sc.cell_id
+            WHERE sc.set_id = sets.set_id
+        ) a
     )
-    SELECT cl.id, cl.collection_id, s.version, cl.radius_m, cl.n_images,
+    SELECT cl.id, t.collection_id, t.version, cl.radius_m, cl.n_images,
            ST_Distance(cl.centre, t.g)
-    FROM collections c
-    CROSS JOIN p
-    CROSS JOIN LATERAL (SELECT ST_Transform(p.g, c.srid) AS g) t
-    JOIN cell_sets s ON s.collection_id = c.id
-        AND s.id = coalesce(cell_set, current_cell_set(c.id))
-    JOIN cell_set_cells sc ON sc.set_id = s.id
+    FROM t
+    JOIN cell_set_cells sc ON sc.set_id = t.set_id
     JOIN cells cl ON cl.id = sc.cell_id
-    WHERE (collection_name IS NULL OR c.name = collection_name)
+    WHERE
       -- index prefilter: the circle polygon's box (its vertices include the four extreme
       -- points of the circle) widened by within_m and a metre against rounding; then the
       -- exact test
-      AND cl.circle && ST_Expand(t.g, within_m + 1.0)
+      cl.circle && ST_Expand(t.g, within_m + 1.0)
       AND ST_DWithin(cl.centre, t.g, cl.radius_m + within_m)
-    ORDER BY cl.collection_id, cl.id
+    ORDER BY t.collection_id, cl.id
 $$;
 COMMENT ON FUNCTION cells_for_prior(geometry, text, double precision, integer) IS
     'cells of the current set(s), or of one given set, intersecting a WGS84 prior geometry '

@@ -97,6 +97,24 @@ def test_prior_selects_cells_and_filters_results(
     far = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--prior", "48.85,2.35,1000")
     assert far.exit_code == 0 and "covers no cell" in far.output
 
+    # Priors far larger than the collection are clipped to it before the transform to its
+    # UTM zone (which degenerates for them): one that holds it all is like no prior.
+    world = tmp_path / "world.geojson"
+    ring = [[-180, -85], [180, -85], [180, 85], [-180, 85], [-180, -85]]
+    world.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
+    for large in (
+        "--prior-bbox=-90,0,90,89",
+        "--prior-bbox=-180,-90,180,90",
+        f"--prior-geojson={world}",
+    ):
+        got = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--json", "--explain", large)
+        answer = json.loads(got.stdout)
+        assert answer["explain"]["cells_searched"] == everything["explain"]["cells_searched"]
+        assert (answer["results"], answer["estimate"]) == (
+            everything["results"],
+            everything["estimate"],
+        ), large
+
 
 def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=100)

@@ -28,17 +28,21 @@ def places(
     WGS84 prior geometry (the query's post-filter; always true without a prior)."""
     if not image_ids:
         return {}
-    inside = "true"
+    inside, prior = "true", ""
     if prior_geojson is not None:
-        inside = (
-            "ST_DWithin(i.geom, ST_Transform(ST_SetSRID(ST_GeomFromGeoJSON(%(g)s), 4326), "
-            "%(srid)s), %(r)s)"
+        # Clipped to these images' surroundings before the transform: a whole-world prior
+        # must not degenerate in the collection's UTM zone (prior_in_srid, db/200_cells.sql).
+        inside = "ST_DWithin(i.geom, p.g, %(r)s)"
+        prior = (
+            ", (SELECT prior_in_srid(ST_SetSRID(ST_GeomFromGeoJSON(%(g)s), 4326), "
+            "ST_SetSRID(ST_Extent(geom_wgs84)::geometry, 4326), %(r)s, %(srid)s) AS g "
+            "FROM images WHERE id = ANY(%(ids)s)) p"
         )
     found = rows(
         conn,
         "SELECT i.id, i.source_path, ST_Y(i.geom_wgs84) AS lat, ST_X(i.geom_wgs84) AS lon, "
         f"ST_X(i.geom) AS x, ST_Y(i.geom) AS y, {inside} AS in_prior "
-        "FROM images i WHERE i.id = ANY(%(ids)s)",
+        f"FROM images i{prior} WHERE i.id = ANY(%(ids)s)",
         {"ids": image_ids, "g": prior_geojson, "srid": srid, "r": within_m},
     )
     return {
