@@ -109,7 +109,7 @@ def test_a_dask_build_equals_a_local_build(lund, scheduler: str) -> None:  # typ
         )
         assert local["set_id"] != dask["set_id"]
         assert [b["status"] for b in dask["built"]] == ["built"] * 3
-        # descriptors and rows are byte-identical; FLANN's saved trees never are (see README)
+        # descriptors and rows are byte-identical; flann.idx holds node pointers (see README)
         assert [b["data_sha256"] for b in local["built"]] == [
             b["data_sha256"] for b in dask["built"]
         ]

@@ -115,6 +115,28 @@ def test_flann_index_reads_the_same_rows_through_compact_storage(lund) -> None: 
     index.close()
 
 
+def test_flann_builds_with_one_seed_find_the_same_neighbours(lund) -> None:  # type: ignore[no-untyped-def]
+    _db, queries, desc, table, tmp = lund
+    q = np.concatenate([f["desc"] for _, f in queries])
+
+    def neighbours(params: IndexParams) -> tuple[np.ndarray, bytes]:
+        folder, manifest = build(tmp, "seeded", desc, table, params)
+        index = LoadedIndex(folder, manifest)
+        try:
+            nn, dist = index.search(q, 2, 32)  # a bounded search: it depends on the trees
+            return np.stack([nn, dist]), (folder / "flann.idx").read_bytes()
+        finally:
+            index.close()
+
+    (first, first_file), (again, again_file) = neighbours(IndexParams()), neighbours(IndexParams())
+    other, _ = neighbours(IndexParams(seed=2))
+    assert np.array_equal(first, again)  # the seed reaches FLANN: the same trees
+    assert not np.array_equal(first, other)  # and it matters
+    # Not the same bytes: FLANN saves its nodes with their in-memory child pointers, so an
+    # index is known by its data_sha256 (descriptors and rows), not flann.idx's.
+    assert len(first_file) == len(again_file)
+
+
 def _old_layout_folder(folder: Path, desc: np.ndarray, table: np.ndarray) -> dict[str, object]:
     """An index folder exactly as the previous version wrote it (20-byte rows, layout 1)."""
     from geolocate.hashing import sha256_hex

@@ -5,7 +5,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from flow import cli, metres, prepared
+from flow import cli, prepared
 from photos import manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
@@ -66,13 +66,8 @@ def test_flipped_bytes_in_a_shard_repair_then_rebuild_gives_the_same_answers(
     rebuilt = cli(db_url, tmp_path, "index", "build", "-c", "lund", "--cells", "all", "--json")
     assert rebuilt.exit_code == 0, rebuilt.output
     assert {r["status"] for r in json.loads(rebuilt.stdout)} == {"built"}
-    # The same features: the same answer. FLANN builds are not yet reproducible (issue 16
-    # item 15: a rebuild from identical features moves scores by an inlier or two), so the
-    # place and the best match are compared, not every score.
-    after = answer(db_url, tmp_path, query)
-    assert after["results"][0]["image_id"] == before["results"][0]["image_id"]  # type: ignore[index]
-    est, was = after["estimate"], before["estimate"]
-    assert metres(est["lat"], est["lon"], was["lat"], was["lon"]) < 5  # type: ignore[index]
+    # The same features and FLANN's seed: the same trees, the same answer, score for score.
+    assert answer(db_url, tmp_path, query) == before
 
     clean = cli(db_url, tmp_path, "features", "repair", "-c", "lund")
     assert clean.exit_code == 0 and "matches its checksum" in clean.output

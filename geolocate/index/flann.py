@@ -12,6 +12,9 @@ the randomized trees split down to single points), beside the 128 of the descrip
 are re-exported here, where callers have always found them; they dispatch on the backend.
 """
 
+import ctypes
+import threading
+from ctypes import POINTER, byref, c_char_p, c_float, c_int, c_long, c_uint, c_void_p
 from dataclasses import asdict, dataclass
 from importlib.metadata import version
 from pathlib import Path
@@ -19,7 +22,10 @@ from typing import Any
 
 import numpy as np
 import pyflann
+from numpy.ctypeslib import ndpointer
+from pyflann.bindings import flann_ctypes
 
+from geolocate.errors import InvalidOption
 from geolocate.index.folder import (  # the entry points, where they always were
     LAYOUT,
     CorruptIndex,
@@ -58,10 +64,72 @@ class _ProcessLocalFLANN(pyflann.FLANN):  # type: ignore[misc]
         raise refuse_pickle("a FLANN index")
 
 
+class _BuildParams(ctypes.Structure):
+    """FLANN 1.7's FLANNParameters, the layout of the libflann that pyflann-py3 0.1.0 ships.
+
+    pyflann declares FLANN 1.6's struct, without the three LSH fields before ``log_level``
+    and ``random_seed``: the seed it passes lands in ``key_size_``, and FLANN reads its seed
+    from past the end of pyflann's struct (heap garbage), so builds were never reproducible.
+    Builds go through this struct instead; searches keep pyflann's (``checks`` lies before
+    the fields that differ).
+    """
+
+    _fields_ = [
+        ("algorithm", c_int),
+        ("checks", c_int),
+        ("cb_index", c_float),
+        ("eps", c_float),
+        ("trees", c_int),
+        ("leaf_max_size", c_int),
+        ("branching", c_int),
+        ("iterations", c_int),
+        ("centers_init", c_int),
+        ("target_precision", c_float),
+        ("build_weight", c_float),
+        ("memory_weight", c_float),
+        ("sample_fraction", c_float),
+        ("table_number", c_uint),
+        ("key_size", c_uint),
+        ("multi_probe_level", c_uint),
+        ("log_level", c_int),
+        ("random_seed", c_long),
+    ]
+
+
+_lib = flann_ctypes.flannlib
+# Fresh function objects (item access, not attributes): pyflann's own argtypes stay as they are.
+_build_index = _lib["flann_build_index_byte"]
+_build_index.restype = c_void_p
+_build_index.argtypes = [
+    ndpointer(np.uint8, ndim=2, flags=("ALIGNED", "C_CONTIGUOUS")),
+    c_int,
+    c_int,
+    POINTER(c_float),
+    POINTER(_BuildParams),
+]
+_save_index = _lib["flann_save_index_byte"]
+_save_index.restype = None
+_save_index.argtypes = [c_void_p, c_char_p]
+_free_index = _lib["flann_free_index_byte"]
+_free_index.restype = None
+_free_index.argtypes = [c_void_p, POINTER(_BuildParams)]
+# FLANN draws its random splits from the C library's global rand(), seeded per build: two
+# builds at once in one process would interleave their draws.
+_BUILD_LOCK = threading.Lock()
+_KDTREE, _LOG_ERROR = 1, 2
+
+
 @dataclass(frozen=True)
 class IndexParams:
     trees: int = 4
-    seed: int = 1  # FLANN picks split dimensions at random: fixed for reproducible builds
+    # FLANN picks split dimensions at random: the seed makes the trees, and so the neighbours
+    # found, the same in every build of the same descriptors. Not the bytes of flann.idx:
+    # FLANN saves its tree nodes with their in-memory child pointers.
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if self.seed < 1:  # FLANN seeds rand() only with a positive seed
+            raise InvalidOption("seed", self.seed, "must be a positive integer")
 
     @property
     def backend(self) -> str:
@@ -82,10 +150,29 @@ def versions() -> dict[str, str]:
 
 def write(folder: Path, desc: np.ndarray, params: IndexParams) -> dict[str, Any]:
     np.save(folder / "desc.npy", desc, allow_pickle=False)
-    flann = pyflann.FLANN()
-    flann.build_index(desc, algorithm="kdtree", trees=params.trees, random_seed=params.seed)
-    flann.save_index(str(folder / "flann.idx").encode())  # pyflann passes c_char_p: bytes
-    flann.delete_index()
+    build = _BuildParams(
+        algorithm=_KDTREE,
+        checks=32,
+        cb_index=0.5,
+        trees=params.trees,
+        leaf_max_size=4,
+        branching=32,
+        iterations=5,
+        target_precision=0.9,
+        build_weight=0.01,
+        sample_fraction=0.1,
+        log_level=_LOG_ERROR,
+        random_seed=params.seed,
+    )
+    data = np.ascontiguousarray(desc, dtype=np.uint8)
+    with _BUILD_LOCK:
+        index = _build_index(data, len(data), data.shape[1], byref(c_float(0)), byref(build))
+    if not index:
+        raise RuntimeError(f"FLANN could not build an index of {len(data)} descriptors")
+    try:
+        _save_index(index, str(folder / "flann.idx").encode())
+    finally:
+        _free_index(index, byref(build))
     return {}
 
 
