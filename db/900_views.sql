@@ -6,6 +6,7 @@ SELECT
     c.id                                                   AS collection_id,
     c.name,
     c.srid,
+    c.upright,
     count(i.id)                                            AS n_images,
     count(i.id) FILTER (WHERE i.status = 'registered')     AS n_registered,
     count(i.id) FILTER (WHERE i.status = 'ready')          AS n_ready,
@@ -18,4 +19,5 @@ FROM collections c
 LEFT JOIN images i ON i.collection_id = c.id
 GROUP BY c.id;
 COMMENT ON VIEW collection_stats IS
-    'one row per collection: image counts by status, features, ingest failures, extent';
+    'one row per collection: image counts by status, features, ingest failures, extent; '
+    'upright: whether the rotation filter is absolute (false: relative to each image pair)';

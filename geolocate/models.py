@@ -62,6 +62,11 @@ class Collection(Base):
     feature_params: Mapped[dict[str, Any] | None] = mapped_column(
         JSONB, comment="SIFT settings of its features (max_side, max_features): queries reuse them"
     )
+    upright: Mapped[bool] = mapped_column(
+        server_default=text("true"),
+        comment="photos are upright: the rotation filter is absolute (false: relative to "
+        "each image pair's dominant rotation)",
+    )
     created_at: Mapped[datetime] = mapped_column(server_default=func.now())
 
 

@@ -16,7 +16,7 @@ from geolocate.errors import (
     NotReady,
 )
 
-_COLUMNS = "id, name, srid, feature_params"
+_COLUMNS = "id, name, srid, feature_params, upright"
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,9 @@ class Collection:
     name: str
     srid: int
     feature_params: dict[str, Any] | None = None  # None until features were first extracted
+    # Photos upright: the rotation filter is absolute; false: relative to each image pair's
+    # dominant rotation (nadir drone photos, phones held any way). A query-time setting.
+    upright: bool = True
 
     @property
     def max_side(self) -> int:
@@ -47,7 +50,7 @@ class Collection:
 
 def _of(row: Any) -> Collection:
     params = dict(row.feature_params) if row.feature_params else None
-    return Collection(int(row.id), str(row.name), int(row.srid), params)
+    return Collection(int(row.id), str(row.name), int(row.srid), params, bool(row.upright))
 
 
 def find(conn: DB, name: str) -> Collection | None:
@@ -169,7 +172,22 @@ def claim_feature_params(conn: DB, collection: Collection, params: dict[str, int
             f"differs from the {stored.get(field)} of collection {collection.name!r}, whose "
             f"features were made with {have}: use the same settings or another collection",
         )
-    return Collection(collection.id, collection.name, collection.srid, dict(stored))
+    return Collection(
+        collection.id, collection.name, collection.srid, dict(stored), collection.upright
+    )
+
+
+def set_upright(conn: DB, collection: Collection, upright: bool) -> Collection:
+    """Set whether the collection's photos are upright (it changes queries only: no index
+    or cell depends on it)."""
+    scalar(
+        conn,
+        "UPDATE collections SET upright = %(u)s WHERE id = %(c)s RETURNING id",
+        {"c": collection.id, "u": upright},
+    )
+    return Collection(
+        collection.id, collection.name, collection.srid, collection.feature_params, upright
+    )
 
 
 def default_name(conn: DB) -> str:
@@ -207,7 +225,7 @@ def overview(conn: DB) -> list[dict[str, Any]]:
     found = rows(
         conn,
         """
-        SELECT s.name, s.srid, s.n_images, s.n_ready, s.n_registered, s.n_failed,
+        SELECT s.name, s.srid, s.upright, s.n_images, s.n_ready, s.n_registered, s.n_failed,
                s.n_features, s.n_ingest_failures, s.created_at,
                ST_XMin(s.extent_wgs84) AS west, ST_YMin(s.extent_wgs84) AS south,
                ST_XMax(s.extent_wgs84) AS east, ST_YMax(s.extent_wgs84) AS north,

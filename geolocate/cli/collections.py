@@ -17,7 +17,8 @@ from geolocate.words import plural
 
 app = typer.Typer(
     cls=Group,
-    help="The catalogue's collections: list them, delete one with everything it holds.\n\n"
+    help="The catalogue's collections: list them, change a setting, delete one with "
+    "everything it holds.\n\n"
     "Example: geolocate collections list",
     no_args_is_help=True,
 )
@@ -47,12 +48,44 @@ def list_(ctx: typer.Context, as_json: AsJson = False) -> None:
             f"{c['name']}  EPSG:{c['srid']}  {plural(c['n_images'], 'image')} "
             f"({c['n_ready']:,} ready{f', {failed:,} failed' if failed else ''}), "
             f"{plural(c['n_features'], 'feature')}, {_cells(c)}, {plural(c['n_runs'], 'run')}"
+            + ("" if c["upright"] else ", not upright")
             + (
                 ""
                 if box is None
                 else f", extent {box[0]:.5f},{box[1]:.5f} .. {box[2]:.5f},{box[3]:.5f}"
             )
         )
+
+
+@app.command("set")
+def set_(
+    ctx: typer.Context,
+    name: Annotated[str, typer.Argument(metavar="NAME", help="The collection to change.")],
+    upright: Annotated[
+        bool | None,
+        typer.Option(
+            "--upright/--no-upright",
+            help="Whether its photos are upright: the rotation filter is absolute, or "
+            "relative to each image pair (nadir drone photos, rotated phone photos).",
+            show_default=False,
+        ),
+    ] = None,
+    as_json: AsJson = False,
+) -> None:
+    """Change a collection's settings. They apply to the next query: no cell or index
+    depends on them.
+
+    Example: geolocate collections set brighton --no-upright
+    """
+    if upright is None:
+        raise ConfigError("nothing to set: give --upright or --no-upright")
+    engine = open_catalogue(settings_of(ctx))
+    with engine.begin() as conn:
+        col = collections.set_upright(conn, collections.require(conn, name), upright)
+    if as_json:
+        typer.echo(jsonio.dumps({"collection": col.name, "upright": col.upright}))
+        return
+    out.print(f"collection {col.name!r}: upright {'true' if col.upright else 'false'}")
 
 
 @app.command()

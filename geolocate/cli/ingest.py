@@ -92,6 +92,16 @@ def ingest(
     report: Annotated[
         bool, typer.Option("--report", help="List the collection's stored failures and exit.")
     ] = False,
+    upright: Annotated[
+        bool | None,
+        typer.Option(
+            "--upright/--no-upright",
+            help="Whether the collection's photos are upright (street level): the rotation "
+            "filter is absolute, or relative to each image pair (nadir drone photos). "
+            "Default: as the collection is set (a new one: upright).",
+            show_default=False,
+        ),
+    ] = None,
     as_json: AsJson = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
@@ -133,6 +143,7 @@ def ingest(
         batch_size=batch_size,
         allow_outside=allow_outside,
         role=role.value if role else None,
+        upright=upright,
     )
     with Reporter(quiet=quiet or as_json, verbose=verbose) as progress:
         summary = run_ingest(ws, sources, options, progress)
@@ -268,6 +279,12 @@ def _finish(ws: Workspace, summary: IngestSummary, as_json: bool) -> None:
             err.print(
                 f"no photo could be ingested, so collection {summary.collection!r} was not "
                 "created; its failures are stored under its name (--report shows them)"
+            )
+        if summary.suggest_not_upright:
+            err.print(
+                f"note: {plural(summary.drone_photos, 'photo')} say in their EXIF that a drone "
+                "took them; if they look straight down or turn freely, match them without the "
+                f"upright assumption: geolocate collections set {summary.collection} --no-upright"
             )
         if "too-large" in summary.failed_by_reason:
             err.print("photos over the pixel limit: raise it with --max-pixels if they are genuine")

@@ -64,3 +64,19 @@ def gps_position(img: Image.Image, path: Path) -> Position:
     except (ValueError, TypeError, ZeroDivisionError):
         pass  # altitude and heading are optional: drop malformed ones
     return Position(lat=lat, lon=lon, alt_m=alt, heading_deg=heading)
+
+
+DRONE_MAKES = ("DJI", "PARROT", "AUTEL", "SKYDIO", "YUNEEC")
+EXIF_MAKE = 0x010F
+
+
+def from_drone(img: Image.Image) -> bool:
+    """Whether the photo says it was taken from a drone: a drone maker in EXIF Make, or
+    gimbal angles in its XMP (DJI's drone-dji:GimbalPitchDegree, Parrot's Camera:...)."""
+    make = str(img.getexif().get(EXIF_MAKE, "")).strip("\x00 ").upper()
+    if make.startswith(DRONE_MAKES):
+        return True
+    xmp = img.info.get("xmp")
+    if isinstance(xmp, str):
+        xmp = xmp.encode("utf-8", "replace")
+    return isinstance(xmp, bytes) and b"Gimbal" in xmp

@@ -70,6 +70,9 @@ class IngestOptions:
     # Manifests with a role column: only the rows of this role; None: db; "all": every row.
     role: str | None = None
     retry_failed: bool = True  # photos whose failure is stored are tried again
+    # The collection's photos are upright (the rotation filter); None: leave it as it is
+    # (true for a new collection).
+    upright: bool | None = None
 
 
 @dataclass
@@ -83,6 +86,13 @@ class IngestSummary:
     failed_before: int = 0  # photos skipped because they failed before (retry_failed off)
     role: str | None = None  # the manifest role taken (None: no manifest was filtered)
     skipped_by_role: dict[str, int] = field(default_factory=dict)  # rows of other roles
+    drone_photos: int = 0  # photos read whose EXIF says a drone took them
+    upright: bool | None = None  # the collection's setting after the run (None: no collection)
+
+    @property
+    def suggest_not_upright(self) -> bool:
+        """Drone photos in a collection set upright: they may look straight down."""
+        return bool(self.upright and self.drone_photos)
 
     @property
     def skipped_rows(self) -> int:
@@ -112,6 +122,8 @@ class IngestSummary:
             "role": self.role,
             "skipped_rows": self.skipped_rows,
             "skipped_by_role": self.skipped_by_role,
+            "drone_photos": self.drone_photos,
+            "upright": self.upright,
         }
 
     def __repr__(self) -> str:
@@ -137,7 +149,7 @@ def ingest(
         entries = scan(sources, allow_outside=options.allow_outside, role=options.role, tally=tally)
         summary = _run(ws, entries, count_entries(sources, options.role), options, progress)
         summary.role, summary.skipped_by_role = tally.role, dict(sorted(tally.skipped.items()))
-        return summary
+        return _settle_upright(ws, options, summary)
     check_sources(sources)
     manifests = [s for s in sources if s.is_file() and s.suffix.lower() == ".csv"]
     others = [s for s in sources if s not in manifests]
@@ -163,6 +175,16 @@ def ingest(
         summary.duplicates += got.duplicates
         summary.failures += got.failures
     summary.role, summary.skipped_by_role = tally.role, dict(sorted(tally.skipped.items()))
+    return _settle_upright(ws, options, summary)
+
+
+def _settle_upright(ws: Workspace, options: IngestOptions, summary: IngestSummary) -> IngestSummary:
+    """Apply ``options.upright`` to the collection; the summary records its setting."""
+    with ws.engine.begin() as conn:
+        col = collections.find(conn, ws.collection)
+        if col is not None and options.upright is not None and options.upright != col.upright:
+            col = collections.set_upright(conn, col, options.upright)
+    summary.upright = None if col is None else col.upright
     return summary
 
 
@@ -224,6 +246,7 @@ def _run(
                     failures.append((result.path, result.error))
                 else:
                     scanned.append(result)
+                    summary.drone_photos += result.drone
             advance(len(chunk) - len(scanned))
             if col is None and scanned:
                 with engine.begin() as conn:

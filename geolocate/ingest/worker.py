@@ -13,7 +13,7 @@ from geolocate.errors import RejectedItem
 from geolocate.features.image import DEFAULT_MAX_PIXELS, load_gray, open_image
 from geolocate.features.sift import extract
 from geolocate.hashing import file_sha256
-from geolocate.ingest.exif import Position, gps_position
+from geolocate.ingest.exif import Position, from_drone, gps_position
 from geolocate.ingest.sources import Item
 
 
@@ -26,6 +26,7 @@ class Scanned:
     position: Position
     width: int | None
     height: int | None
+    drone: bool = False  # its EXIF says a drone took it (a hint: maybe not upright)
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,8 @@ def scan_item(
             swapped = img.getexif().get(0x0112, 1) in (5, 6, 7, 8)
             width, height = (img.height, img.width) if swapped else (img.width, img.height)
             position = manifest_position or gps_position(img, path)
-        return Scanned(item.path, digest, position, width, height)
+            drone = from_drone(img)
+        return Scanned(item.path, digest, position, width, height, drone)
     except RejectedItem as exc:
         return Failed(item.path, exc)
 

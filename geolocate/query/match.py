@@ -5,6 +5,11 @@ Section 2 of the cell paper: N=4 approximate neighbours per query feature, kept 
 0.2 rad; votes per database image; the best-voted images are verified by estimating a
 fundamental matrix and counting its inliers.
 
+The rotation test assumes upright photos (street level). For a collection that is not
+upright (nadir drone photos, phones held any way) it is relative to each pair: a
+correspondence is kept when its rotation lies within 0.2 rad of the dominant rotation of
+its query-database image pair (the mode of the pair's rotation histogram).
+
 The steps are separate functions so that any neighbour search can feed them: a cell's
 FLANN index (:func:`match_cell`), or the merged neighbours of several kd-tree partitions
 (IKdt/DKdt, :mod:`geolocate.distributed`):
@@ -36,6 +41,9 @@ class MatchParams:
     ransac_px: float = 1.5
     ransac_confidence: float = 0.999
     ransac_iterations: int = 2000
+    # Photos upright: the rotation filter is absolute; False: relative to each image pair's
+    # dominant rotation; None: as the collection is set (the query reads it).
+    upright: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -72,8 +80,34 @@ class Correspondences:
         return len(self.q_idx)
 
 
+ROTATION_BINS = 32  # of the rotation histogram per image pair: 0.196 rad each
+
+
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def dominant_rotation(turn: np.ndarray, image_ids: np.ndarray, within: float) -> np.ndarray:
+    """For each correspondence, the dominant rotation of its image pair (radians).
+
+    The mode of the pair's rotation histogram (each bin counted with its two neighbours,
+    so a peak that straddles a bin edge still wins; ties to the lowest bin), refined to
+    the circular mean of the pair's rotations within ``within`` of it.
+    """
+    if len(turn) == 0:
+        return turn
+    _, pair = np.unique(image_ids, return_inverse=True)
+    n_pairs, width = int(pair.max()) + 1, 2 * np.pi / ROTATION_BINS
+    bins = ((turn + np.pi) / width).astype(np.int64) % ROTATION_BINS
+    hist = np.zeros((n_pairs, ROTATION_BINS), np.int64)
+    np.add.at(hist, (pair, bins), 1)
+    smooth = hist + np.roll(hist, 1, axis=1) + np.roll(hist, -1, axis=1)
+    mode = (np.argmax(smooth, axis=1) + 0.5) * width - np.pi
+    near = np.abs(wrap_angle(turn - mode[pair])) <= within
+    sin = np.bincount(pair, np.sin(turn) * near, n_pairs)
+    cos = np.bincount(pair, np.cos(turn) * near, n_pairs)
+    refined = np.where((sin == 0) & (cos == 0), mode, np.arctan2(sin, cos))
+    return refined[pair]
 
 
 def correspondences(
@@ -83,7 +117,8 @@ def correspondences(
     dist: np.ndarray,
     params: MatchParams,
 ) -> tuple[Correspondences, CellStats]:
-    """Filter neighbours by distance, then by rotation.
+    """Filter neighbours by distance, then by rotation (absolute, or relative to each
+    image pair's dominant rotation when ``params.upright`` is False).
 
     ``db_rows``, ``db_key`` and ``dist`` have shape (n_query, k): the k neighbours of each
     query feature (ROW_DTYPE records, unique database keys, squared distances). A row
@@ -94,8 +129,10 @@ def correspondences(
     keep = (d <= params.max_dist_sq) & (keys >= 0)
     after_distance = int(keep.sum())
     q_idx, keys, d, rows = q_idx[keep], keys[keep], d[keep], rows[keep]
-    turn = np.abs(wrap_angle(query["angle"][q_idx] - rows["angle"]))
-    keep = turn <= params.max_rotation
+    turn = wrap_angle(query["angle"][q_idx] - rows["angle"])
+    if params.upright is False:
+        turn = wrap_angle(turn - dominant_rotation(turn, rows["image_id"], params.max_rotation))
+    keep = np.abs(turn) <= params.max_rotation
     found = Correspondences(q_idx[keep], keys[keep], d[keep], rows[keep])
     return found, CellStats(db_key.size, after_distance, len(found), 0)
 

@@ -4,6 +4,7 @@ A :class:`Localizer` holds the collection's settings and an LRU cache of loaded 
 indexes, so a batch of queries loads each index once (within the memory budget).
 """
 
+import dataclasses
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -163,6 +164,10 @@ class Localizer:
                     collection=ws.collection,
                 )
             self.extent = collections.extent(conn, self.collection)
+        if options.match.upright is None:  # the collection's setting (collections set)
+            match = dataclasses.replace(options.match, upright=self.collection.upright)
+            options = dataclasses.replace(options, match=match)
+        self.options = options
         self.cell_set_id = cell_set.id
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
