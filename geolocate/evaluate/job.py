@@ -85,7 +85,9 @@ def run_evaluation(
         "seed": options.seed,
         "ablate": options.ablate,
         "cell_set_id": set_id,
-        "match": asdict(options.query.match),
+        # The collection's upright setting when the options leave it to the collection: a
+        # changed setting must not reuse a stored run.
+        "match": {**asdict(options.query.match), "upright": _upright(options, col)},
         "pool": asdict(options.query.pool),
         "skipped": [str(s) for s in skipped],
         **(extra_params or {}),
@@ -153,3 +155,9 @@ def _write_json(path: Path, data: dict[str, Any]) -> Path:
     except OSError as exc:
         raise ConfigError(f"cannot write {path} ({exc.strerror}): choose another folder") from None
     return path
+
+
+def _upright(options: EvalOptions, col: collections.Collection) -> bool:
+    """Whether the run's queries treat the photos as upright (options, else collection)."""
+    given = options.query.match.upright
+    return col.upright if given is None else given
