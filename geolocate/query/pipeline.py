@@ -4,6 +4,7 @@ A :class:`Localizer` holds the collection's settings and an LRU cache of loaded 
 indexes, so a batch of queries loads each index once (within the memory budget).
 """
 
+import dataclasses
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -154,13 +155,16 @@ class Localizer:
         self.ws = ws
         self.engine = ws.engine
         self.data_dir = ws.data_dir
-        self.options = options
         self.by_cells = options.search.placement == "cells"
         with ws.engine.connect() as conn:
             self.collection = collections.require(conn, ws.collection)
             self.collection.require_features()
             self.cell_set_id = self._check_cells(conn, cell_set_id) if self.by_cells else None
             self.extent = collections.extent(conn, self.collection)
+        if options.match.upright is None:  # the collection's setting (collections set)
+            match = dataclasses.replace(options.match, upright=self.collection.upright)
+            options = dataclasses.replace(options, match=match)
+        self.options = options
         self.max_side = self.collection.max_side
         self.max_features = self.collection.max_features
         if options.verify not in VERIFY:
