@@ -202,3 +202,28 @@ def catalogue_items(photos: Path) -> list:  # type: ignore[type-arg]
     from geolocate.ingest.sources import Item
 
     return [Item(path=str(p)) for p in sorted(photos.glob("*.jpg"))]
+
+
+def test_index_build_reclaims_its_cells_leftovers(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """A killed build's *.tmp folder and a complete folder it never committed are removed by
+    the next build of that cell (under its lock); the folder in service stays."""
+    data = tmp_path / "data"
+    photos = copy_photos("lund", tmp_path / "p", NAMES)[0].parent
+    build(engine, db_url, data, "c", photos)
+    with engine.connect() as conn:
+        cell, path = conn.execute(text("SELECT cell_id, path FROM cell_indexes LIMIT 1")).one()
+    served = data / path
+    killed = served.with_name(f"cell-{cell}.dead00000000.tmp")
+    uncommitted = served.with_name(f"cell-{cell}.0123456789ab")
+    neighbour = served.with_name(f"cell-{cell}0.0123456789ab")  # cell 10x: not this cell's
+    for folder in (killed, uncommitted, neighbour):
+        shutil.copytree(served, folder)
+    done = cli(db_url, data, "index", "build", "-c", "c", "--cells", str(cell))
+    assert done.exit_code == 0, done.output
+    with engine.connect() as conn:
+        now = conn.execute(text("SELECT path FROM cell_indexes WHERE cell_id = :c"), {"c": cell})
+        current = data / now.scalar_one()
+    assert current.is_dir() and not killed.exists() and not uncommitted.exists()
+    assert neighbour.is_dir()

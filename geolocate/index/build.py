@@ -211,6 +211,18 @@ def build_cell(
         engine.dispose()
 
 
+def _reclaim_leftovers(conn: Connection, data_dir: Path, collection_id: int, cell_id: int) -> None:
+    """Remove this cell's folders that are not in service: ``*.tmp`` of a build killed
+    midway, or complete folders a killed build never committed. Called under the cell's
+    build lock, so no other build of the cell can be writing or committing one."""
+    in_service = conn.execute(
+        text("SELECT path FROM cell_indexes WHERE cell_id = :c"), {"c": cell_id}
+    ).scalar_one_or_none()
+    for entry in index_folder(data_dir, collection_id).glob(f"cell-{cell_id}.*"):
+        if str(entry.relative_to(data_dir)) != in_service:
+            shutil.rmtree(entry, ignore_errors=True)
+
+
 def _build_locked(
     engine: Engine,
     data_dir: Path,
@@ -223,6 +235,7 @@ def _build_locked(
     with engine.connect() as conn:
         image_ids = cellsets.members(conn, cell_id)
         desc, rows = gather(conn, data_dir, image_ids)
+        _reclaim_leftovers(conn, data_dir, collection_id, cell_id)
     if len(desc) == 0:
         return BuildResult(cell_id, "empty", "no features in the cell")
     folder, manifest = build(
