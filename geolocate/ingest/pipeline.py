@@ -7,27 +7,23 @@ in flight, and a re-run skips everything committed (by content hash).
 
 import functools
 import os
-from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import (
     Future,
     ThreadPoolExecutor,
 )
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
-import numpy as np
-from sqlalchemy import Connection, Engine
+from sqlalchemy import Engine
 
-from geolocate.catalogue import collections, locks
+from geolocate.catalogue import collections
 from geolocate.catalogue.collections import Collection
-from geolocate.catalogue.locks import Lock
 from geolocate.errors import RejectedItem
-from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
-from geolocate.features.sift import DEFAULT_MAX_FEATURES
-from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
-from geolocate.ingest import bulk, catalogue
+from geolocate.ingest import batches, bulk, catalogue
+from geolocate.ingest.options import EXIT_SOME_FAILED as EXIT_SOME_FAILED
+from geolocate.ingest.options import IngestOptions as IngestOptions
+from geolocate.ingest.options import IngestSummary as IngestSummary
 from geolocate.ingest.sources import (
     IMAGE_SUFFIXES,
     BadRow,
@@ -38,11 +34,7 @@ from geolocate.ingest.sources import (
     scan,
 )
 from geolocate.ingest.worker import (
-    Extracted,
-    ExtractOptions,
     Failed,
-    Scanned,
-    extract_item,
     scan_item,
 )
 from geolocate.parallel import Pool, workers_or_all
@@ -52,87 +44,8 @@ from geolocate.workspace import Workspace
 T = TypeVar("T")
 R = TypeVar("R")
 
-EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
 EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
 POSITIONS_CHUNK = 100_000  # rows per staging COPY and transaction (positions of folders)
-
-
-@dataclass(frozen=True)
-class IngestOptions:
-    srid: int | None = None
-    positions_only: bool = False
-    workers: int = 0  # 0: all cores
-    max_side: int = DEFAULT_MAX_SIDE
-    max_features: int = DEFAULT_MAX_FEATURES
-    max_pixels: int = DEFAULT_MAX_PIXELS
-    batch_size: int = 64
-    allow_outside: bool = False
-    # Manifests with a role column: only the rows of this role; None: db; "all": every row.
-    role: str | None = None
-    retry_failed: bool = True  # photos whose failure is stored are tried again
-    # The collection's photos are upright (the rotation filter); None: leave it as it is
-    # (true for a new collection).
-    upright: bool | None = None
-
-
-@dataclass
-class IngestSummary:
-    collection: str
-    ingested: int = 0
-    present: int = 0
-    duplicates: list[tuple[str, str]] = field(default_factory=list)
-    failures: list[tuple[str, RejectedItem]] = field(default_factory=list)
-    features: int = 0
-    failed_before: int = 0  # photos skipped because they failed before (retry_failed off)
-    role: str | None = None  # the manifest role taken (None: no manifest was filtered)
-    skipped_by_role: dict[str, int] = field(default_factory=dict)  # rows of other roles
-    drone_photos: int = 0  # photos read whose EXIF says a drone took them
-    upright: bool | None = None  # the collection's setting after the run (None: no collection)
-
-    @property
-    def suggest_not_upright(self) -> bool:
-        """Drone photos in a collection set upright: they may look straight down."""
-        return bool(self.upright and self.drone_photos)
-
-    @property
-    def skipped_rows(self) -> int:
-        return sum(self.skipped_by_role.values())
-
-    @property
-    def failed_by_reason(self) -> dict[str, int]:
-        return dict(sorted(Counter(e.reason for _, e in self.failures).items()))
-
-    @property
-    def exit_code(self) -> int:
-        return EXIT_SOME_FAILED if self.failures else 0
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "collection": self.collection,
-            "ingested": self.ingested,
-            "already_present": self.present,
-            "duplicates": [{"path": p, "same_as": o} for p, o in self.duplicates],
-            "failed": len(self.failures),
-            "failed_by_reason": self.failed_by_reason,
-            "failures": [
-                {"path": p, "reason": e.reason, "detail": str(e)} for p, e in self.failures
-            ],
-            "features": self.features,
-            "failed_before": self.failed_before,
-            "role": self.role,
-            "skipped_rows": self.skipped_rows,
-            "skipped_by_role": self.skipped_by_role,
-            "drone_photos": self.drone_photos,
-            "upright": self.upright,
-        }
-
-    def __repr__(self) -> str:
-        failed = f", {len(self.failures)} failed" if self.failures else ""
-        skipped = f", {self.skipped_rows} rows of other roles skipped" if self.skipped_rows else ""
-        return (
-            f"<IngestSummary {self.collection!r}: {self.ingested} ingested, {self.present} "
-            f"already present{failed}{skipped}, {self.features:,} features>"
-        )
 
 
 def ingest(
@@ -220,7 +133,7 @@ def _run(
 
     with (
         Pool(workers_or_all(options.workers)) as pool,
-        _ShardWriter(engine, data_dir) as writer,
+        batches.ShardWriter(engine, data_dir) as writer,
         ThreadPoolExecutor(1) as background,
     ):
         for chunk in _chunks(entries, chunk_size):
@@ -260,7 +173,9 @@ def _run(
                 if options.positions_only:
                     if registering is not None:
                         registering.result()
-                    registering = background.submit(_register, engine, col.id, scanned, summary)
+                    registering = background.submit(
+                        batches.register, engine, col.id, scanned, summary
+                    )
                     registering.add_done_callback(
                         functools.partial(_advance_when_done, advance, len(scanned))
                     )
@@ -276,7 +191,7 @@ def _run(
                                 },
                             )
                     writer.open(col.id)
-                    _extract(
+                    batches.extract(
                         engine,
                         data_dir,
                         col.id,
@@ -365,119 +280,3 @@ def count_entries(sources: list[Path], role: str | None = None) -> int:
         else:
             total += 1
     return total
-
-
-def _register(
-    engine: Engine, collection_id: int, scanned: list[Scanned], summary: IngestSummary
-) -> None:
-    with engine.begin() as conn:
-        outcome = catalogue.register_positions(conn, collection_id, scanned)
-    summary.ingested += len(outcome.stored)
-    summary.present += len(outcome.present)
-    summary.duplicates += outcome.duplicates
-
-
-def _extract(
-    engine: Engine,
-    data_dir: Path,
-    collection_id: int,
-    scanned: list[Scanned],
-    options: IngestOptions,
-    summary: IngestSummary,
-    pool: Pool,
-    advance: Callable[[int], object],
-    failures: list[tuple[str, RejectedItem]],
-) -> None:
-    with engine.begin() as conn:
-        known = catalogue.existing_hashes(
-            conn, collection_id, [s.sha256 for s in scanned if s.sha256]
-        )
-    unique: list[Scanned] = []
-    first_of: dict[bytes, str] = {}
-    for s in scanned:
-        assert s.sha256 is not None  # scan_item(need_file=True) always hashes
-        other = known.get(s.sha256) or first_of.get(s.sha256)
-        if other is None:
-            first_of[s.sha256] = s.path
-            unique.append(s)
-        elif other == s.path:
-            summary.present += 1
-        else:  # the same content under another name, stored or earlier in this run
-            summary.duplicates.append((s.path, other))
-    advance(len(scanned) - len(unique))
-
-    extract_options = ExtractOptions(options.max_side, options.max_features, options.max_pixels)
-    batch: list[Extracted] = []
-    # In input order, so image ids (which break ties between equal scores) do not depend on
-    # which worker finished first: two ingests of the same photos give the same catalogue.
-    for result in pool.map(extract_item, unique, extract_options, ordered=True):
-        advance(1)
-        if isinstance(result, Failed):
-            failures.append((result.path, result.error))
-            continue
-        batch.append(result)
-        if len(batch) >= options.batch_size:
-            _commit(engine, data_dir, collection_id, batch, summary)
-            batch = []
-    if batch:
-        _commit(engine, data_dir, collection_id, batch, summary)
-
-
-class _ShardWriter:
-    """Holds a shared advisory lock on a collection's shards while this run writes them.
-
-    A writer that finds itself alone (the exclusive lock is free) first deletes every shard
-    no row points to: what a killed run left between its rename and its commit. With
-    other writers active only old orphans go (a young one may be about to commit).
-    """
-
-    def __init__(self, engine: Engine, data_dir: Path) -> None:
-        self._engine = engine
-        self._data_dir = data_dir
-        self._conn: Connection | None = None
-        self._collection = 0
-
-    def __enter__(self) -> "_ShardWriter":
-        return self
-
-    @property
-    def opened(self) -> bool:
-        return self._conn is not None
-
-    def open(self, collection_id: int) -> None:
-        if self._conn is not None:
-            return
-        self._collection = collection_id
-        conn = self._engine.connect().execution_options(isolation_level="AUTOCOMMIT")
-        self._conn = conn
-        alone = locks.try_lock(conn, Lock.SHARDS, collection_id)
-        referenced = set(catalogue.shard_paths(conn, collection_id))
-        remove_orphans(self._data_dir, collection_id, referenced, 0 if alone else ORPHAN_AGE_S)
-        locks.lock(conn, Lock.SHARDS, collection_id, shared=True)
-        if alone:
-            locks.unlock(conn, Lock.SHARDS, collection_id)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._conn is not None:
-            locks.unlock(self._conn, Lock.SHARDS, self._collection, shared=True)
-            self._conn.close()
-
-
-def _commit(
-    engine: Engine,
-    data_dir: Path,
-    collection_id: int,
-    batch: list[Extracted],
-    summary: IngestSummary,
-) -> None:
-    features = np.concatenate([e.features for e in batch])
-    shard = write_shard(data_dir, collection_id, features)  # durable before the rows
-    offsets = np.cumsum([0] + [len(e.features) for e in batch[:-1]])
-    items = [(e.scanned, len(e.features), int(off)) for e, off in zip(batch, offsets, strict=True)]
-    with engine.begin() as conn:
-        outcome = catalogue.commit_features(conn, collection_id, shard, items)
-    summary.ingested += len(outcome.stored)
-    summary.present += len(outcome.present)
-    summary.duplicates += outcome.duplicates
-    stored = set(outcome.stored)
-    summary.features += sum(len(e.features) for e in batch if e.scanned.path in stored)
