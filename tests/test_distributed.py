@@ -3,11 +3,9 @@ partition builds equal whichever engine runs them, a worker killed mid-build, un
 schedulers, workers that cannot see the data, damaged indexes, resident indexes."""
 
 import json
-import logging
 import os
 import shutil
 import signal
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -16,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from clusters import ingest_lund, local_cluster
 from distributed import Client, LocalCluster
 from flow import cli
 from photos import shared_data
 from sqlalchemy import Engine, text
 
-from geolocate.database import make_engine
 from geolocate.distributed.executor import open_executor
 from geolocate.distributed.roots import cell_refs, open_set, search_cells, search_visits
 from geolocate.distributed.search import search_all
@@ -31,23 +29,14 @@ from geolocate.errors import WorkerSetupError
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index.flann import CorruptIndex, IndexNotPortable, LoadedIndex
-from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.query.match import MatchParams, candidates, correspondences, match_cell, verify
-from geolocate.workspace import Workspace
 
 
 @pytest.fixture(scope="module")
 def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignore[no-untyped-def]
     """Lund's database photos ingested once (500 features each) for the whole module."""
     url = module_db_url
-    data = Path(tempfile.mkdtemp(prefix="gldd-", dir="/tmp"))
-    engine = make_engine(url)
-    summary = ingest(
-        Workspace(engine, data, "lund"),
-        [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(role="db", workers=2, max_features=500),
-    )
-    assert summary.failures == []
+    data, engine = ingest_lund(url, "gldd-")
     try:
         yield url, data, engine
     finally:
@@ -56,13 +45,7 @@ def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignor
 
 
 def _cluster() -> LocalCluster:
-    return LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    return local_cluster()
 
 
 @pytest.fixture(scope="module")

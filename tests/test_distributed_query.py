@@ -3,25 +3,22 @@ answers as the local engine does, IKdt and DKdt from the command line, a worker 
 between queries of a batch changes no answer, a missing partition set is one message."""
 
 import json
-import logging
 import os
 import shutil
 import signal
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from clusters import ingest_lund, local_cluster
 from distributed import LocalCluster
 from flow import cli
 from photos import shared_data
 from sqlalchemy import Engine
 
-from geolocate.database import make_engine
 from geolocate.distributed.worker import resident_report
 from geolocate.errors import ClusterError
 from geolocate.evaluate.metrics import metres
-from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
 from geolocate.query.searchers import SearchOptions
 from geolocate.workspace import Workspace
@@ -31,14 +28,7 @@ from geolocate.workspace import Workspace
 def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignore[no-untyped-def]
     """Lund's database photos with cells, cell indexes and IKdt/DKdt sets of 4 partitions."""
     url = module_db_url
-    data = Path(tempfile.mkdtemp(prefix="gldq-", dir="/tmp"))
-    engine = make_engine(url)
-    summary = ingest(
-        Workspace(engine, data, "lund"),
-        [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(role="db", workers=2, max_features=500),
-    )
-    assert summary.failures == []
+    data, engine = ingest_lund(url, "gldq-")
     for args in (
         ("cells", "build", "-c", "lund", "--n-max", "6"),
         ("index", "build", "-c", "lund"),
@@ -56,13 +46,7 @@ def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignor
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[LocalCluster]:
-    found = LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    found = local_cluster()
     try:
         yield found
     finally:
@@ -144,13 +128,7 @@ def test_a_worker_killed_between_queries_changes_no_answer(lund) -> None:  # typ
     _url, data, engine = lund
     ws = Workspace(engine, data, "lund")
     undisturbed = localize_all(ws, SearchOptions(placement="dkdt", leaves=4))
-    own = LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    own = local_cluster()
     try:
         search = SearchOptions(placement="dkdt", leaves=4, scheduler=str(own.scheduler_address))
         with Localizer(ws, QueryOptions(search=search, threads=1)) as localizer:

@@ -26,6 +26,7 @@ from geolocate.cli.options import (
     Scheduler,
     SearchPlacement,
     Verbose,
+    search_options,
 )
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
@@ -42,7 +43,7 @@ from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
 from geolocate.query.pool import PoolParams
-from geolocate.query.searchers import DEFAULT_ST, SearchOptions
+from geolocate.query.searchers import DEFAULT_ST
 from geolocate.words import plural
 from geolocate.workspace import Workspace
 
@@ -208,13 +209,7 @@ def evaluate(
             match=MatchParams(checks=checks, max_dist_sq=max_dist),
             pool=PoolParams(unknown_below=min_confidence),
             memory_budget=memory_budget_mb << 20,
-            search=SearchOptions(
-                placement.value,
-                scheduler if scheduler is not None else settings.dask_scheduler,
-                leaves,
-                budget,
-                st,
-            ),
+            search=search_options(settings, placement, scheduler, leaves, budget, st),
         ),
     )
     options.validate()  # bad options before the question of which collection

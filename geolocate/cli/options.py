@@ -11,6 +11,9 @@ from typing import Annotated
 
 import typer
 
+from geolocate.config import Settings
+from geolocate.query.searchers import SearchOptions
+
 Collection = Annotated[
     str | None,
     typer.Option(
@@ -101,3 +104,16 @@ DistanceThreshold = Annotated[
         "--st", help="dkdt: S_t, descriptor units (0-255) a feature may lie past a split.", min=0.0
     ),
 ]
+
+
+def search_options(
+    settings: Settings,
+    placement: Placement,
+    scheduler: str | None,
+    leaves: int | None,
+    budget: int | None,
+    st: float,
+) -> SearchOptions:
+    """The search of query and evaluate; the scheduler defaults to GEOLOCATE_DASK_SCHEDULER."""
+    engine = scheduler if scheduler is not None else settings.dask_scheduler
+    return SearchOptions(placement.value, engine, leaves, budget, st)

@@ -24,6 +24,7 @@ from geolocate.cli.options import (
     Scheduler,
     SearchPlacement,
     Verbose,
+    search_options,
 )
 from geolocate.cli.progress import Reporter
 from geolocate.errors import ClusterError, ConfigError, GeolocateError, RejectedItem
@@ -36,7 +37,7 @@ from geolocate.query.draw import save_matches
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, Localizer, QueryOptions, QueryResult
 from geolocate.query.pool import PoolParams
-from geolocate.query.searchers import DEFAULT_ST, SearchOptions
+from geolocate.query.searchers import DEFAULT_ST
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -135,13 +136,7 @@ def query(
         match=MatchParams(checks=checks, max_dist_sq=max_dist),
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
-        search=SearchOptions(
-            placement.value,
-            scheduler if scheduler is not None else settings.dask_scheduler,
-            leaves,
-            budget,
-            st,
-        ),
+        search=search_options(settings, placement, scheduler, leaves, budget, st),
     )
     # A bad prior is bad arguments: refused before the catalogue is opened or any photo.
     fixed_prior = _prior(prior, prior_bbox, prior_geojson)
