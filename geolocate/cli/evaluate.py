@@ -13,29 +13,37 @@ from geolocate.cli import deprecated
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import (
     AsJson,
+    Budget,
     Checks,
     Collection,
+    DistanceThreshold,
+    Leaves,
     MaxDist,
     MemoryBudget,
     MinConfidence,
+    Placement,
     Quiet,
+    Scheduler,
+    SearchPlacement,
     Verbose,
+    search_options,
 )
 from geolocate.cli.progress import Reporter
 from geolocate.cli.schemes import run_schemes
 from geolocate.cli.stored_runs import print_compare, print_list
 from geolocate.database import open_catalogue
-from geolocate.errors import ConfigError, InvalidOption
+from geolocate.errors import ConfigError
 from geolocate.evaluate import runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
-from geolocate.evaluate.schemes import SCHEMES
+from geolocate.evaluate.schemes import check_schemes
 from geolocate.evaluate.tables import INTERVAL_NOTE, ablation_rows, summary_rows
 from geolocate.evaluate.truth import load_queries
 from geolocate.parallel import workers_or_all
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
 from geolocate.query.pool import PoolParams
+from geolocate.query.searchers import DEFAULT_ST
 from geolocate.words import plural
 from geolocate.workspace import Workspace
 
@@ -134,12 +142,18 @@ def evaluate(
             "--schemes",
             help="Compare cell schemes on the same queries, one stored run each, some of "
             "dynamic,fixed,single (the current set; a fixed-radius grid at equal index "
-            "memory; one cell over everything). Builds missing baseline sets and indexes.",
+            "memory; one cell over everything), ikdt:M, dkdt:M (everything over M kd-trees, "
+            "--budget shared). Builds missing baseline sets and indexes.",
         ),
     ] = None,
     as_json: AsJson = False,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    placement: SearchPlacement = Placement.cells,
+    leaves: Leaves = None,
+    budget: Budget = None,
+    st: DistanceThreshold = DEFAULT_ST,
+    scheduler: Scheduler = None,
 ) -> None:
     """Measure localization on queries whose positions are known.
 
@@ -158,6 +172,12 @@ def evaluate(
       geolocate evaluate --list
       geolocate evaluate --compare 3 4 5
       geolocate evaluate -c city --queries city/manifest.csv --schemes dynamic,fixed,single
+      geolocate evaluate -c city --queries city/manifest.csv --placement dkdt -m 8 \
+          --budget 128 --scheduler cluster
+
+    --placement ikdt|dkdt searches a partition set (`index build --placement`); with
+    --scheduler the searches run on a Dask cluster, and each of the --workers query
+    processes is a root with its own connection to it.
     """
     settings = settings_of(ctx)
     if list_runs or compare or run_ids:
@@ -189,12 +209,13 @@ def evaluate(
             match=MatchParams(checks=checks, max_dist_sq=max_dist),
             pool=PoolParams(unknown_below=min_confidence),
             memory_budget=memory_budget_mb << 20,
+            search=search_options(settings, placement, scheduler, leaves, budget, st),
         ),
     )
     options.validate()  # bad options before the question of which collection
     names = [s.strip() for s in (schemes or "").split(",") if s.strip()]
-    if schemes is not None and (not names or set(names) - set(SCHEMES)):
-        raise InvalidOption("schemes", schemes, f"must be some of {', '.join(SCHEMES)}")
+    if schemes is not None:
+        check_schemes(names)
     ws = Workspace.open(settings, collection)
     if schemes is not None:
         plot_dir = plot

@@ -11,16 +11,23 @@ from rich.table import Table
 from geolocate import jsonio
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import (
+    Budget,
     Checks,
     Collection,
+    DistanceThreshold,
+    Leaves,
     MaxDist,
     MemoryBudget,
     MinConfidence,
+    Placement,
     Quiet,
+    Scheduler,
+    SearchPlacement,
     Verbose,
+    search_options,
 )
 from geolocate.cli.progress import Reporter
-from geolocate.errors import ConfigError, GeolocateError, RejectedItem
+from geolocate.errors import ClusterError, ConfigError, GeolocateError, RejectedItem
 from geolocate.evaluate.metrics import metres
 from geolocate.ingest.exif import gps_position
 from geolocate.ingest.sources import IMAGE_SUFFIXES
@@ -30,6 +37,7 @@ from geolocate.query.draw import save_matches
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, Localizer, QueryOptions, QueryResult
 from geolocate.query.pool import PoolParams
+from geolocate.query.searchers import DEFAULT_ST
 from geolocate.workspace import Workspace
 
 out = Console(highlight=False, soft_wrap=True)
@@ -88,6 +96,11 @@ def query(
     ] = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    placement: SearchPlacement = Placement.cells,
+    leaves: Leaves = None,
+    budget: Budget = None,
+    st: DistanceThreshold = DEFAULT_ST,
+    scheduler: Scheduler = None,
 ) -> None:
     """Localize a photo: where was it taken?
 
@@ -106,6 +119,12 @@ def query(
       geolocate query photo.jpg -c lund --prior 55.698,13.195,300 --json
       geolocate query photo.jpg -c lund --prior-bbox 13.18,55.69,13.21,55.71
       geolocate query --batch photos/ -c lund --json > answers.jsonl
+      geolocate query photo.jpg -c lund --placement dkdt --budget 128 --scheduler cluster
+
+    --placement ikdt|dkdt searches a partition set (the whole collection split over M
+    indexes, see `index build --placement`) instead of the cells, with the prior applied
+    to the answers only; --scheduler searches on a Dask cluster, where indexes stay
+    resident between queries.
     """
     settings = settings_of(ctx)
     given = [p for p in (prior, prior_bbox, prior_geojson, prior_exif) if p is not None]
@@ -120,19 +139,22 @@ def query(
         match=MatchParams(checks=checks, max_dist_sq=max_dist),
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
+        search=search_options(settings, placement, scheduler, leaves, budget, st),
     )
     # A bad prior is bad arguments: refused before the catalogue is opened or any photo.
     fixed_prior = _prior(prior, prior_bbox, prior_geojson)
-    localizer = Localizer(Workspace.open(settings, collection), options)
-    if localizer.calibration is None and not quiet:
-        err.print(
-            f"note: collection {localizer.ws.collection!r} is not calibrated: the confidence is "
-            f"the inlier-lead curve, not a probability (`geolocate calibrate -c "
-            f"{localizer.ws.collection}` learns one)"
-        )
     photos = [photo] if photo is not None else _batch_photos(batch)  # type: ignore[arg-type]
     failed = 0
-    with Reporter(quiet=quiet or batch is None, verbose=verbose) as progress:
+    with (
+        Localizer(Workspace.open(settings, collection), options) as localizer,
+        Reporter(quiet=quiet or batch is None, verbose=verbose) as progress,
+    ):
+        if localizer.calibration is None and not quiet:
+            err.print(
+                f"note: collection {localizer.ws.collection!r} is not calibrated: the confidence "
+                f"is the inlier-lead curve, not a probability (`geolocate calibrate -c "
+                f"{localizer.ws.collection}` learns one)"
+            )
         progress(Event(TASK, total=len(photos)))
         for path in photos:
             try:
@@ -143,8 +165,8 @@ def query(
                     raise RejectedItem("missing", f"{path}: no such photo")
                 result = localizer.localize(path, the_prior)
             except (RejectedItem, GeolocateError) as exc:
-                if batch is None:
-                    raise
+                if batch is None or isinstance(exc, ClusterError):
+                    raise  # a lost cluster ends the batch: the rest would fail alike
                 failed += 1
                 _failed(path, exc, as_json)
                 continue
@@ -155,6 +177,8 @@ def query(
                 typer.echo(jsonio.dumps({**result.as_dict(explain), "matches_png": drawn}))
             else:
                 _print(result, explain, drawn)
+        for retry in localizer.retries:
+            err.print(f"note: {retry}")
     if failed:
         raise typer.Exit(3)
 

@@ -76,7 +76,10 @@ def run_evaluation(
         )
     with ws.engine.connect() as conn:
         col = collections.require(conn, ws.collection)
-        set_id = cellsets.get(conn, col, options.cell_set_id).id
+        search = options.query.search
+        set_id = (
+            None if search.placement != "cells" else cellsets.get(conn, col, options.cell_set_id).id
+        )
         calibration = calibrations.latest(conn, col.id) if options.query.calibrated else None
     params = {
         "queries": source,
@@ -87,12 +90,16 @@ def run_evaluation(
         "seed": options.seed,
         "ablate": options.ablate,
         "cell_set_id": set_id,
-        "match": asdict(options.query.match),
+        # The collection's upright setting when the options leave it to the collection: a
+        # changed setting must not reuse a stored run.
+        "match": {**asdict(options.query.match), "upright": _upright(options, col)},
         "pool": asdict(options.query.pool),
         "skipped": [str(s) for s in skipped],
         "calibration": None if calibration is None else calibration["version"],
         **(extra_params or {}),
     }
+    if search.placement != "cells":  # the engine (scheduler) changes no answer: not a key
+        params["search"] = {k: v for k, v in asdict(search).items() if k != "scheduler"}
     if not overwrite:
         with ws.engine.connect() as conn:
             stored = runs.find_reusable(conn, ws.collection, label, params)
@@ -157,3 +164,9 @@ def _write_json(path: Path, data: dict[str, Any]) -> Path:
     except OSError as exc:
         raise ConfigError(f"cannot write {path} ({exc.strerror}): choose another folder") from None
     return path
+
+
+def _upright(options: EvalOptions, col: collections.Collection) -> bool:
+    """Whether the run's queries treat the photos as upright (options, else collection)."""
+    given = options.query.match.upright
+    return col.upright if given is None else given

@@ -7,27 +7,23 @@ in flight, and a re-run skips everything committed (by content hash).
 
 import functools
 import os
-from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import (
     Future,
     ThreadPoolExecutor,
 )
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
-import numpy as np
-from sqlalchemy import Connection, Engine
+from sqlalchemy import Engine
 
-from geolocate.catalogue import collections, locks
+from geolocate.catalogue import collections
 from geolocate.catalogue.collections import Collection
-from geolocate.catalogue.locks import Lock
 from geolocate.errors import RejectedItem
-from geolocate.features.image import DEFAULT_MAX_PIXELS, DEFAULT_MAX_SIDE
-from geolocate.features.sift import DEFAULT_MAX_FEATURES
-from geolocate.features.store import ORPHAN_AGE_S, remove_orphans, write_shard
-from geolocate.ingest import bulk, catalogue
+from geolocate.ingest import batches, bulk, catalogue
+from geolocate.ingest.options import EXIT_SOME_FAILED as EXIT_SOME_FAILED
+from geolocate.ingest.options import IngestOptions as IngestOptions
+from geolocate.ingest.options import IngestSummary as IngestSummary
 from geolocate.ingest.sources import (
     IMAGE_SUFFIXES,
     BadRow,
@@ -38,11 +34,7 @@ from geolocate.ingest.sources import (
     scan,
 )
 from geolocate.ingest.worker import (
-    Extracted,
-    ExtractOptions,
     Failed,
-    Scanned,
-    extract_item,
     scan_item,
 )
 from geolocate.parallel import Pool, workers_or_all
@@ -52,75 +44,8 @@ from geolocate.workspace import Workspace
 T = TypeVar("T")
 R = TypeVar("R")
 
-EXIT_SOME_FAILED = 3  # documented: some items failed, the rest were ingested
 EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
 POSITIONS_CHUNK = 100_000  # rows per staging COPY and transaction (positions of folders)
-
-
-@dataclass(frozen=True)
-class IngestOptions:
-    srid: int | None = None
-    positions_only: bool = False
-    workers: int = 0  # 0: all cores
-    max_side: int = DEFAULT_MAX_SIDE
-    max_features: int = DEFAULT_MAX_FEATURES
-    max_pixels: int = DEFAULT_MAX_PIXELS
-    batch_size: int = 64
-    allow_outside: bool = False
-    # Manifests with a role column: only the rows of this role; None: db; "all": every row.
-    role: str | None = None
-    retry_failed: bool = True  # photos whose failure is stored are tried again
-
-
-@dataclass
-class IngestSummary:
-    collection: str
-    ingested: int = 0
-    present: int = 0
-    duplicates: list[tuple[str, str]] = field(default_factory=list)
-    failures: list[tuple[str, RejectedItem]] = field(default_factory=list)
-    features: int = 0
-    failed_before: int = 0  # photos skipped because they failed before (retry_failed off)
-    role: str | None = None  # the manifest role taken (None: no manifest was filtered)
-    skipped_by_role: dict[str, int] = field(default_factory=dict)  # rows of other roles
-
-    @property
-    def skipped_rows(self) -> int:
-        return sum(self.skipped_by_role.values())
-
-    @property
-    def failed_by_reason(self) -> dict[str, int]:
-        return dict(sorted(Counter(e.reason for _, e in self.failures).items()))
-
-    @property
-    def exit_code(self) -> int:
-        return EXIT_SOME_FAILED if self.failures else 0
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "collection": self.collection,
-            "ingested": self.ingested,
-            "already_present": self.present,
-            "duplicates": [{"path": p, "same_as": o} for p, o in self.duplicates],
-            "failed": len(self.failures),
-            "failed_by_reason": self.failed_by_reason,
-            "failures": [
-                {"path": p, "reason": e.reason, "detail": str(e)} for p, e in self.failures
-            ],
-            "features": self.features,
-            "failed_before": self.failed_before,
-            "role": self.role,
-            "skipped_rows": self.skipped_rows,
-            "skipped_by_role": self.skipped_by_role,
-        }
-
-    def __repr__(self) -> str:
-        failed = f", {len(self.failures)} failed" if self.failures else ""
-        skipped = f", {self.skipped_rows} rows of other roles skipped" if self.skipped_rows else ""
-        return (
-            f"<IngestSummary {self.collection!r}: {self.ingested} ingested, {self.present} "
-            f"already present{failed}{skipped}, {self.features:,} features>"
-        )
 
 
 def ingest(
@@ -137,7 +62,7 @@ def ingest(
         entries = scan(sources, allow_outside=options.allow_outside, role=options.role, tally=tally)
         summary = _run(ws, entries, count_entries(sources, options.role), options, progress)
         summary.role, summary.skipped_by_role = tally.role, dict(sorted(tally.skipped.items()))
-        return summary
+        return _settle_upright(ws, options, summary)
     check_sources(sources)
     manifests = [s for s in sources if s.is_file() and s.suffix.lower() == ".csv"]
     others = [s for s in sources if s not in manifests]
@@ -163,6 +88,16 @@ def ingest(
         summary.duplicates += got.duplicates
         summary.failures += got.failures
     summary.role, summary.skipped_by_role = tally.role, dict(sorted(tally.skipped.items()))
+    return _settle_upright(ws, options, summary)
+
+
+def _settle_upright(ws: Workspace, options: IngestOptions, summary: IngestSummary) -> IngestSummary:
+    """Apply ``options.upright`` to the collection; the summary records its setting."""
+    with ws.engine.begin() as conn:
+        col = collections.find(conn, ws.collection)
+        if col is not None and options.upright is not None and options.upright != col.upright:
+            col = collections.set_upright(conn, col, options.upright)
+    summary.upright = None if col is None else col.upright
     return summary
 
 
@@ -198,7 +133,7 @@ def _run(
 
     with (
         Pool(workers_or_all(options.workers)) as pool,
-        _ShardWriter(engine, data_dir) as writer,
+        batches.ShardWriter(engine, data_dir) as writer,
         ThreadPoolExecutor(1) as background,
     ):
         for chunk in _chunks(entries, chunk_size):
@@ -224,6 +159,7 @@ def _run(
                     failures.append((result.path, result.error))
                 else:
                     scanned.append(result)
+                    summary.drone_photos += result.drone
             advance(len(chunk) - len(scanned))
             if col is None and scanned:
                 with engine.begin() as conn:
@@ -237,7 +173,9 @@ def _run(
                 if options.positions_only:
                     if registering is not None:
                         registering.result()
-                    registering = background.submit(_register, engine, col.id, scanned, summary)
+                    registering = background.submit(
+                        batches.register, engine, col.id, scanned, summary
+                    )
                     registering.add_done_callback(
                         functools.partial(_advance_when_done, advance, len(scanned))
                     )
@@ -253,7 +191,7 @@ def _run(
                                 },
                             )
                     writer.open(col.id)
-                    _extract(
+                    batches.extract(
                         engine,
                         data_dir,
                         col.id,
@@ -280,8 +218,9 @@ def _not_done(
 ) -> list[Item]:
     """The items still to ingest: a path stored with features is present (unchanged photos
     cost no hash on a re-run); one whose failure is stored is skipped unless retried."""
-    with engine.connect() as conn:
+    with engine.begin() as conn:
         done = catalogue.stored_paths(conn, col.id, [i.path for i in items])
+        catalogue.clear_failures(conn, col.id, list(done))  # stored since they failed
         failed = (
             set()
             if options.retry_failed
@@ -341,119 +280,3 @@ def count_entries(sources: list[Path], role: str | None = None) -> int:
         else:
             total += 1
     return total
-
-
-def _register(
-    engine: Engine, collection_id: int, scanned: list[Scanned], summary: IngestSummary
-) -> None:
-    with engine.begin() as conn:
-        outcome = catalogue.register_positions(conn, collection_id, scanned)
-    summary.ingested += len(outcome.stored)
-    summary.present += len(outcome.present)
-    summary.duplicates += outcome.duplicates
-
-
-def _extract(
-    engine: Engine,
-    data_dir: Path,
-    collection_id: int,
-    scanned: list[Scanned],
-    options: IngestOptions,
-    summary: IngestSummary,
-    pool: Pool,
-    advance: Callable[[int], object],
-    failures: list[tuple[str, RejectedItem]],
-) -> None:
-    with engine.begin() as conn:
-        known = catalogue.existing_hashes(
-            conn, collection_id, [s.sha256 for s in scanned if s.sha256]
-        )
-    unique: list[Scanned] = []
-    first_of: dict[bytes, str] = {}
-    for s in scanned:
-        assert s.sha256 is not None  # scan_item(need_file=True) always hashes
-        other = known.get(s.sha256) or first_of.get(s.sha256)
-        if other is None:
-            first_of[s.sha256] = s.path
-            unique.append(s)
-        elif other == s.path:
-            summary.present += 1
-        else:  # the same content under another name, stored or earlier in this run
-            summary.duplicates.append((s.path, other))
-    advance(len(scanned) - len(unique))
-
-    extract_options = ExtractOptions(options.max_side, options.max_features, options.max_pixels)
-    batch: list[Extracted] = []
-    # In input order, so image ids (which break ties between equal scores) do not depend on
-    # which worker finished first: two ingests of the same photos give the same catalogue.
-    for result in pool.map(extract_item, unique, extract_options, ordered=True):
-        advance(1)
-        if isinstance(result, Failed):
-            failures.append((result.path, result.error))
-            continue
-        batch.append(result)
-        if len(batch) >= options.batch_size:
-            _commit(engine, data_dir, collection_id, batch, summary)
-            batch = []
-    if batch:
-        _commit(engine, data_dir, collection_id, batch, summary)
-
-
-class _ShardWriter:
-    """Holds a shared advisory lock on a collection's shards while this run writes them.
-
-    A writer that finds itself alone (the exclusive lock is free) first deletes every shard
-    no row points to: what a killed run left between its rename and its commit. With
-    other writers active only old orphans go (a young one may be about to commit).
-    """
-
-    def __init__(self, engine: Engine, data_dir: Path) -> None:
-        self._engine = engine
-        self._data_dir = data_dir
-        self._conn: Connection | None = None
-        self._collection = 0
-
-    def __enter__(self) -> "_ShardWriter":
-        return self
-
-    @property
-    def opened(self) -> bool:
-        return self._conn is not None
-
-    def open(self, collection_id: int) -> None:
-        if self._conn is not None:
-            return
-        self._collection = collection_id
-        conn = self._engine.connect().execution_options(isolation_level="AUTOCOMMIT")
-        self._conn = conn
-        alone = locks.try_lock(conn, Lock.SHARDS, collection_id)
-        referenced = set(catalogue.shard_paths(conn, collection_id))
-        remove_orphans(self._data_dir, collection_id, referenced, 0 if alone else ORPHAN_AGE_S)
-        locks.lock(conn, Lock.SHARDS, collection_id, shared=True)
-        if alone:
-            locks.unlock(conn, Lock.SHARDS, collection_id)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._conn is not None:
-            locks.unlock(self._conn, Lock.SHARDS, self._collection, shared=True)
-            self._conn.close()
-
-
-def _commit(
-    engine: Engine,
-    data_dir: Path,
-    collection_id: int,
-    batch: list[Extracted],
-    summary: IngestSummary,
-) -> None:
-    features = np.concatenate([e.features for e in batch])
-    shard = write_shard(data_dir, collection_id, features)  # durable before the rows
-    offsets = np.cumsum([0] + [len(e.features) for e in batch[:-1]])
-    items = [(e.scanned, len(e.features), int(off)) for e, off in zip(batch, offsets, strict=True)]
-    with engine.begin() as conn:
-        outcome = catalogue.commit_features(conn, collection_id, shard, items)
-    summary.ingested += len(outcome.stored)
-    summary.present += len(outcome.present)
-    summary.duplicates += outcome.duplicates
-    stored = set(outcome.stored)
-    summary.features += sum(len(e.features) for e in batch if e.scanned.path in stored)
