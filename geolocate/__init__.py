@@ -14,6 +14,10 @@ one layer, ``catalogue/``, below the stages. The library never prints and never 
 command-line flag: ``cli/`` parses options, draws progress on stderr, maps library errors
 to flags and exit codes, and prints results on stdout. Below everything: ``config``
 (settings), ``database``/``embedded``/``schema`` (the PostGIS catalogue), ``features/``.
+Scaling out plugs into two seams: batch stages map work over an executor
+(``distributed/executor.py``: the local process pool, or a Dask cluster), and the query
+asks a searcher (``query/searchers.py``: cells here, cells resident on Dask workers, or an
+IKdt/DKdt partition set of ``distributed/``); verification and pooling stay in the query.
 """
 
 from importlib.metadata import PackageNotFoundError, version
