@@ -364,9 +364,10 @@ def test_a_local_cluster_started_by_the_command(lund) -> None:  # type: ignore[n
     assert bad.exit_code == 2 and "expected local:N with N >= 1" in bad.stderr
 
 
-def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund) -> None:  # type: ignore[no-untyped-def]
+def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from geolocate.distributed import cluster as local_cluster
 
+    monkeypatch.setenv("GEOLOCATE_DASK_CONNECT_TIMEOUT_S", "3")  # how long the client retries
     url, data, _engine = lund
     record = local_cluster.start(data, 1)
     try:

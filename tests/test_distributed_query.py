@@ -151,7 +151,9 @@ def test_the_scheduler_gone_between_queries_is_one_error_naming_it(lund) -> None
     ws = Workspace(engine, data, "lund")
     record = local_cluster.start(data, 1)
     try:
-        search = SearchOptions(placement="ikdt", leaves=4, scheduler=record.address)
+        search = SearchOptions(
+            placement="ikdt", leaves=4, scheduler=record.address, connect_timeout_s=2.0
+        )
         with Localizer(ws, QueryOptions(search=search, threads=1)) as localizer:
             photos = [photo for photo, _, _ in queries()]
             assert localizer.localize(photos[0]).ranked
@@ -164,18 +166,19 @@ def test_the_scheduler_gone_between_queries_is_one_error_naming_it(lund) -> None
         local_cluster.stop(data)
 
 
-def test_schemes_compare_cells_with_ikdt_and_dkdt(lund) -> None:  # type: ignore[no-untyped-def]
+def test_schemes_compare_ikdt_with_dkdt(lund) -> None:  # type: ignore[no-untyped-def]
     url, data, _engine = lund
     manifest = str(shared_data() / "lund" / "manifest.csv")
     run = cli(
         url, data, "evaluate", "-c", "lund", "--queries", manifest,
-        "--schemes", "single,ikdt:4,dkdt:2", "--json",
+        "--schemes", "ikdt:4,dkdt:2", "--json",
     )  # fmt: skip
     assert run.exit_code == 0, run.output
     body = json.loads(run.stdout)
-    assert [r["scheme"] for r in body] == ["single", "ikdt:4", "dkdt:2"]
-    assert body[1]["set"]["set_label"].endswith("(ikdt, 4 trees)")
-    assert body[2]["set"]["n_cells"] == 2  # dkdt:2 was built for the comparison
+    assert [r["scheme"] for r in body] == ["ikdt:4", "dkdt:2"]
+    assert body[0]["set"]["set_label"].endswith("(ikdt, 4 trees)")
+    assert body[1]["set"]["n_cells"] == 2  # dkdt:2 was built for the comparison
+    assert "difference" in body[1]  # paired against the first, as the cell schemes are
     for r in body:  # Lund's queries are all answerable: every scheme finds them
         assert r["recall"]["1"] >= 0.9, r["scheme"]
     bad = cli(url, data, "evaluate", "-c", "lund", "--queries", manifest, "--schemes", "ikdt:0")

@@ -116,4 +116,12 @@ def search_options(
 ) -> SearchOptions:
     """The search of query and evaluate; the scheduler defaults to GEOLOCATE_DASK_SCHEDULER."""
     engine = scheduler if scheduler is not None else settings.dask_scheduler
-    return SearchOptions(placement.value, engine, leaves, budget, st)
+    return SearchOptions(
+        placement.value,
+        engine,
+        leaves,
+        budget,
+        st,
+        settings.dask_connect_timeout_s,
+        settings.worker_cache_mb << 20,
+    )

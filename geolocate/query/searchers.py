@@ -241,6 +241,8 @@ class SearchOptions:
     leaves: int | None = None  # ikdt/dkdt: M of the partition set (None: the newest)
     budget: int | None = None  # B, checks per query feature shared by its visits
     st: float = DEFAULT_ST  # dkdt: S_t
+    connect_timeout_s: float = 10.0  # a scheduler that does not answer (or is lost) by then
+    worker_cache_bytes: int = 4096 << 20  # the index cache of workers without their own
 
 
 def open_searcher(
@@ -263,7 +265,15 @@ def open_searcher(
             )
         )
     site = make_site(ws.data_dir, ws.url)
-    executor = stack.enter_context(open_executor(options.scheduler, 1, site))
+    executor = stack.enter_context(
+        open_executor(
+            options.scheduler,
+            1,
+            site,
+            connect_timeout_s=options.connect_timeout_s,
+            worker_cache_bytes=options.worker_cache_bytes,
+        )
+    )
     if options.placement == "cells":
         return ClusterCells(executor, site, ws.engine, params)
     with ws.engine.connect() as conn:
