@@ -128,6 +128,14 @@ class LocalCells:
         self.cache.clear()
 
 
+def _local_only(exclude: frozenset[int]) -> None:
+    """Leaving photos out (calibration) is done by the local cells searcher only."""
+    if exclude:
+        raise InvalidOption(
+            "placement", "a cluster or partition search", "leaves photos out only on local cells"
+        )
+
+
 @dataclass(frozen=True)
 class CellJob:
     """One cell to search for one query on a worker (the query's features travel, the
@@ -161,8 +169,7 @@ class ClusterCells:
         fan: Map,
         exclude: frozenset[int] = frozenset(),
     ) -> tuple[dict[int, CellVotes], Traffic]:
-        if exclude:
-            raise InvalidOption("placement", "not cells", "must be cells to leave photos out")
+        _local_only(exclude)
         refs = [r for r in cell_refs(self.engine, cells) if r.n_features > 0]
         jobs = [CellJob(ref, query) for ref in refs]
         done = self.executor.map(
@@ -205,8 +212,7 @@ class Partitioned:
         fan: Map,
         exclude: frozenset[int] = frozenset(),
     ) -> tuple[dict[int, CellVotes], Traffic]:
-        if exclude:
-            raise InvalidOption("placement", "not cells", "must be cells to leave photos out")
+        _local_only(exclude)
         desc = np.ascontiguousarray(query["desc"])
         visits = self.opened.visits(desc, self.budget, self.st)
         cpu: list[float] = []
