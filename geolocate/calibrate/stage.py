@@ -24,13 +24,13 @@ import numpy as np
 from geolocate.calibrate import fit as fitting
 from geolocate.catalogue import calibrations
 from geolocate.catalogue.calibrations import SampledImage
-from geolocate.database import make_engine, parse_url
 from geolocate.errors import GeolocateError, InvalidOption
 from geolocate.evaluate import reliability
 from geolocate.evaluate.metrics import metres
 from geolocate.features.store import open_shard
-from geolocate.parallel import Pool, workers_or_all
+from geolocate.parallel import workers_or_all
 from geolocate.progress import Event, Progress, note, silent
+from geolocate.query.batch import localize_batch
 from geolocate.query.calibrated import FEATURES, Calibration
 from geolocate.query.pipeline import Localizer, QueryOptions
 from geolocate.workspace import Workspace
@@ -108,21 +108,11 @@ def calibrate(
     cases = _cases(ws, collection_id, options)
     progress(Event(TASK, total=len(cases)))
     answers: list[Answer] = []
-    if options.workers <= 1:
-        try:
-            for case in cases:
-                answers.append(_ask(localizer, case, ws.data_dir, options.within_m))
-                progress(Event(TASK, advance=1))
-        finally:
-            localizer.close()
-    else:
-        localizer.close()
-        with Pool(options.workers) as pool:
-            for answer in pool.map(
-                _task, cases, ws.url, ws.data_dir, ws.collection, query, options.within_m
-            ):
-                answers.append(answer)
-                progress(Event(TASK, advance=1))
+    for answer in localize_batch(
+        localizer, _ask, cases, ws.data_dir, options.within_m, workers=options.workers
+    ):
+        answers.append(answer)
+        progress(Event(TASK, advance=1))
     answers.sort(key=lambda a: (a.image_id, a.place_out))
     model, summary = _fit(answers, options)
     summary["seconds"] = round(time.perf_counter() - started, 2)
@@ -159,19 +149,6 @@ def _ask(localizer: Localizer, case: Case, data_dir: Path, within_m: float) -> A
         error = metres(est.lat, est.lon, image.lat, image.lon)
     return Answer(image.id, case.place_out, result.answer, est.confidence, error,
                   sorted(result.verified))  # fmt: skip
-
-
-_worker_localizers: dict[tuple[str, str], Localizer] = {}
-
-
-def _task(
-    case: Case, url: str, data_dir: Path, collection: str, query: QueryOptions, within_m: float
-) -> Answer:
-    key = (url, collection)
-    if key not in _worker_localizers:
-        ws = Workspace(make_engine(parse_url(url)), data_dir, collection)
-        _worker_localizers[key] = Localizer(ws, query)
-    return _ask(_worker_localizers[key], case, data_dir, within_m)
 
 
 def _fit(answers: list[Answer], options: CalibrateOptions) -> tuple[Calibration, dict[str, Any]]:

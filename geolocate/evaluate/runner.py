@@ -9,20 +9,19 @@ is recorded with its reason and counts as a miss; the run goes on.
 import math
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from geolocate.catalogue import images
-from geolocate.database import make_engine, parse_url
 from geolocate.errors import ClusterError, GeolocateError, InvalidOption, RejectedItem
 from geolocate.evaluate import ablation, forecast
 from geolocate.evaluate.metrics import WGS84, Hit, Outcome, Summary, metres, summarize
 from geolocate.evaluate.truth import QueryCase
-from geolocate.parallel import Pool, workers_or_all
+from geolocate.parallel import workers_or_all
 from geolocate.progress import Event, Progress, silent
 from geolocate.query import prior as priors
+from geolocate.query.batch import localize_batch
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
 from geolocate.workspace import Workspace
 
@@ -111,22 +110,10 @@ def evaluate(
     progress(Event(TASK, total=len(cases)))
     done: dict[int, tuple[Outcome, dict[str, list[Hit]] | None]] = {}
     started = time.perf_counter()
-    if options.workers <= 1:
-        try:
-            for ordinal, case in enumerate(cases):
-                done[ordinal] = _one(localizer, ordinal, case, options, match_ids.get(ordinal))
-                progress(Event(TASK, advance=1))
-        finally:
-            localizer.close()
-    else:
-        localizer.close()
-        tasks = [(i, c, match_ids.get(i)) for i, c in enumerate(cases)]
-        with Pool(options.workers) as pool:
-            for ordinal, result in pool.map(
-                _task, tasks, ws.url, ws.data_dir, ws.collection, query_options, options, set_id
-            ):
-                done[ordinal] = result
-                progress(Event(TASK, advance=1))
+    tasks = [(i, c, match_ids.get(i)) for i, c in enumerate(cases)]
+    for ordinal, result in localize_batch(localizer, _one, tasks, options, workers=options.workers):
+        done[ordinal] = result
+        progress(Event(TASK, advance=1))
     wall = time.perf_counter() - started
     outcomes = [done[i][0] for i in range(len(cases))]
     calibration = localizer.calibration if query_options.calibrated else None
@@ -165,12 +152,12 @@ def evaluate(
 
 def _one(
     localizer: Localizer,
-    ordinal: int,
-    case: QueryCase,
+    task: tuple[int, QueryCase, set[int] | None],
     options: EvalOptions,
-    ids: set[int] | None,
-) -> tuple[Outcome, dict[str, list[Hit]] | None]:
-    """One query's outcome, and with ``options.ablate`` its results at each stage."""
+) -> tuple[int, tuple[Outcome, dict[str, list[Hit]] | None]]:
+    """One query's ordinal and outcome, and with ``options.ablate`` its results at each
+    stage."""
+    ordinal, case, ids = task
     prior = (
         None
         if options.prior_radius_m is None
@@ -184,34 +171,13 @@ def _one(
     except ClusterError:
         raise  # the engine is gone, not this query: the run is incomplete, never stored
     except (RejectedItem, GeolocateError) as exc:
-        return _failed(case, prior, str(exc), time.perf_counter() - t, bool(ids)), None
+        return ordinal, (_failed(case, prior, str(exc), time.perf_counter() - t, bool(ids)), None)
     outcome = _outcome(case, prior, result, ids, time.perf_counter() - t)
     stages = None
     if options.ablate:
         top = localizer.options.top
         stages = ablation.stage_hits(result, case, ids, top)
-    return outcome, stages
-
-
-# A query process's Localizer, kept across its tasks so each index is loaded once there.
-_worker_localizers: dict[tuple[str, str, int | None], Localizer] = {}
-
-
-def _task(
-    task: tuple[int, QueryCase, set[int] | None],
-    url: str,
-    data_dir: Path,
-    collection: str,
-    query_options: QueryOptions,
-    options: EvalOptions,
-    set_id: int | None,
-) -> tuple[int, tuple[Outcome, dict[str, list[Hit]] | None]]:
-    ordinal, case, ids = task
-    key = (url, collection, set_id)
-    if key not in _worker_localizers:
-        ws = Workspace(make_engine(parse_url(url)), data_dir, collection)
-        _worker_localizers[key] = Localizer(ws, query_options, set_id)
-    return ordinal, _one(_worker_localizers[key], ordinal, case, options, ids)
+    return ordinal, (outcome, stages)
 
 
 def _match_ids(ws: Workspace, collection_id: int, cases: list[QueryCase]) -> dict[int, set[int]]:
