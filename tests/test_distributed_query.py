@@ -184,3 +184,16 @@ def test_schemes_compare_ikdt_with_dkdt(lund) -> None:  # type: ignore[no-untype
     bad = cli(url, data, "evaluate", "-c", "lund", "--queries", manifest, "--schemes", "ikdt:0")
     assert bad.exit_code == 2
     assert "--schemes must be some of dynamic, fixed, single, ikdt:M, dkdt:M" in bad.output
+
+
+def test_query_processes_cannot_share_a_cluster_each_would_start(lund) -> None:  # type: ignore[no-untyped-def]
+    url, data, _engine = lund
+    manifest = str(shared_data() / "lund" / "manifest.csv")
+    run = cli(
+        url, data, "evaluate", "-c", "lund", "--queries", manifest, "-j", "2",
+        "--scheduler", "local:2",
+    )  # fmt: skip
+    assert run.exit_code == 2, run.output
+    assert "error: --workers query processes cannot share a local:2 cluster" in run.output
+    assert "(got 2)" in run.output
+    assert "geolocate cluster start" in run.output

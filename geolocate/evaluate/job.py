@@ -98,8 +98,8 @@ def run_evaluation(
         "calibration": None if calibration is None else calibration["version"],
         **(extra_params or {}),
     }
-    if search.placement != "cells":  # the engine (scheduler) changes no answer: not a key
-        params["search"] = {k: v for k, v in asdict(search).items() if k != "scheduler"}
+    if search.placement != "cells":  # the engine changes no answer: not part of the key
+        params["search"] = search.answer_key()
     if not overwrite:
         with ws.engine.connect() as conn:
             stored = runs.find_reusable(conn, ws.collection, label, params)

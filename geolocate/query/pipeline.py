@@ -124,9 +124,8 @@ class Localizer:
 
         t = time.perf_counter()
         searched, traffic = self.searcher.votes(query, cells, notes, self._map, exclude)
-        load_s = getattr(self.searcher, "load_s", 0.0)
-        timings["load"] = load_s
-        timings["match"] = time.perf_counter() - t - load_s
+        timings["load"] = traffic.load_s
+        timings["match"] = time.perf_counter() - t - traffic.load_s
 
         t = time.perf_counter()
         if self.options.verify == "per-cell":
@@ -244,8 +243,7 @@ class Localizer:
     @property
     def retries(self) -> list[str]:
         """Searches the cluster ran again because the worker holding them died."""
-        executor = getattr(self.searcher, "executor", None)
-        return [str(r) for r in executor.retries] if executor is not None else []
+        return self.searcher.retries()
 
     def __enter__(self) -> "Localizer":
         return self

@@ -55,6 +55,7 @@ class Traffic:
     indexes: int = 0  # indexes searched
     cpu_s: float = 0.0  # CPU seconds of the searches, summed over where they ran
     mean_leaves: float = 0.0  # indexes visited per query feature
+    load_s: float = 0.0  # wall seconds spent loading indexes here (the query's "load" stage)
 
 
 class Searcher(Protocol):
@@ -71,6 +72,10 @@ class Searcher(Protocol):
         cells only)."""
         ...
 
+    def retries(self) -> list[str]:
+        """Searches re-run elsewhere because the worker holding them died."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -85,7 +90,6 @@ class LocalCells:
     params: MatchParams
     memory_budget: int
     cache: IndexCache = field(init=False)
-    load_s: float = 0.0  # loading time of the last query (its "load" stage)
 
     def __post_init__(self) -> None:
         self.cache = IndexCache(self.memory_budget)
@@ -100,12 +104,21 @@ class LocalCells:
     ) -> tuple[dict[int, CellVotes], Traffic]:
         t = time.perf_counter()
         indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
-        self.load_s = time.perf_counter() - t
-        t = time.thread_time()
-        found = fan(lambda ci: search_cell(ci[1], query, self.params, exclude), indexes)
+        load_s = time.perf_counter() - t
+
+        def search(item: tuple[int, LoadedIndex]) -> tuple[CellVotes, float]:
+            started = time.thread_time()  # of the thread that searches: fan may use several
+            found = search_cell(item[1], query, self.params, exclude)
+            return found, time.thread_time() - started
+
+        done = fan(search, indexes)
+        cpu = sum(c for _, c in done)
         n = len(query) * len(cells)
-        traffic = Traffic(n, 0, len(cells), time.thread_time() - t, float(len(cells)))
-        return dict(zip(cells, found, strict=True)), traffic
+        traffic = Traffic(n, 0, len(cells), cpu, float(len(cells)), load_s)
+        return dict(zip(cells, [v for v, _ in done], strict=True)), traffic
+
+    def retries(self) -> list[str]:
+        return []
 
     def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
         def load() -> LoadedIndex:
@@ -189,6 +202,9 @@ class ClusterCells:
         traffic = Traffic(len(query) * len(jobs), shipped, len(jobs), cpu, float(len(jobs)))
         return {c: found[c] for c in cells if c in found}, traffic
 
+    def retries(self) -> list[str]:
+        return [str(r) for r in self.executor.retries]
+
     def close(self) -> None:
         pass
 
@@ -230,6 +246,9 @@ class Partitioned:
         )
         return {PARTITIONS: CellVotes(corr, candidates(corr, self.params), stats)}, traffic
 
+    def retries(self) -> list[str]:
+        return [str(r) for r in self.executor.retries]
+
     def close(self) -> None:
         pass
 
@@ -249,6 +268,11 @@ class SearchOptions:
     st: float = DEFAULT_ST  # dkdt: S_t
     connect_timeout_s: float = 10.0  # a scheduler that does not answer (or is lost) by then
     worker_cache_bytes: int = 4096 << 20  # the index cache of workers without their own
+
+    def answer_key(self) -> dict[str, object]:
+        """What decides the answers (the engine and its timeouts and caches do not)."""
+        return {"placement": self.placement, "leaves": self.leaves, "budget": self.budget,
+                "st": self.st}  # fmt: skip
 
 
 def open_searcher(
