@@ -3,7 +3,7 @@
 import json
 import statistics
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import psycopg
@@ -172,9 +172,7 @@ def claim_feature_params(conn: DB, collection: Collection, params: dict[str, int
             f"differs from the {stored.get(field)} of collection {collection.name!r}, whose "
             f"features were made with {have}: use the same settings or another collection",
         )
-    return Collection(
-        collection.id, collection.name, collection.srid, dict(stored), collection.upright
-    )
+    return replace(collection, feature_params=dict(stored))
 
 
 def set_upright(conn: DB, collection: Collection, upright: bool) -> Collection:
@@ -185,9 +183,7 @@ def set_upright(conn: DB, collection: Collection, upright: bool) -> Collection:
         "UPDATE collections SET upright = %(u)s WHERE id = %(c)s RETURNING id",
         {"c": collection.id, "u": upright},
     )
-    return Collection(
-        collection.id, collection.name, collection.srid, collection.feature_params, upright
-    )
+    return replace(collection, upright=upright)
 
 
 def default_name(conn: DB) -> str:
