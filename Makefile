@@ -11,9 +11,11 @@ setup:
 demo: setup
 	$(BIN)/geolocate demo
 
-## Run the test suite against a throwaway PostGIS that the tests start themselves.
+## Run the test suite against a throwaway PostGIS that the tests start themselves: one
+## process per core (at most 4; each starts its own PostGIS), the tests of a file together
+## (they share what a module ingests once). `pytest tests/test_x.py` runs in one process.
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile
 
 ## Lint, format check and type check.
 lint: setup

@@ -24,6 +24,14 @@ from geolocate.embedded import EmbeddedCluster
 TEMPLATE_DB = "geolocate_template"
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """pytest-xdist's workers get COLUMNS=80; the CLI's consoles, made when the test modules
+    import them, would keep that width and wrap a table that a test widens for one call
+    (``env={"COLUMNS": ...}``). Without it their width follows each call's environment."""
+    os.environ.pop("COLUMNS", None)
+    os.environ.pop("LINES", None)
+
+
 @pytest.fixture(autouse=True)
 def _clean_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     """No GEOLOCATE_* variable of the developer's shell leaks into a test."""

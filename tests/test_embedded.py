@@ -135,8 +135,10 @@ def test_pid_file_naming_an_unrelated_live_process_is_stale(data_dir: Path) -> N
         sleeper.kill()
 
 
-def test_data_dir_that_cannot_be_created_is_named(tmp_path: Path) -> None:
-    blocker = tmp_path / "a-file"
+# These two use the short data_dir folder, not tmp_path: under pytest-xdist tmp_path is deep
+# enough that the socket-length check would refuse the path before the check under test.
+def test_data_dir_that_cannot_be_created_is_named(data_dir: Path) -> None:
+    blocker = data_dir / "a-file"
     blocker.write_text("not a folder")
     with pytest.raises(DataDirError) as err:
         EmbeddedCluster(blocker / "data").start()
@@ -155,8 +157,8 @@ def test_read_only_data_dir_is_named(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="only root hands the server to 'postgres'")
-def test_data_dir_the_server_account_cannot_enter(tmp_path: Path) -> None:
-    private = tmp_path / "private"
+def test_data_dir_the_server_account_cannot_enter(data_dir: Path) -> None:
+    private = data_dir / "private"
     private.mkdir(mode=0o700)
     with pytest.raises(DataDirError, match="cannot be reached by the 'postgres' account"):
         EmbeddedCluster(private / "data").start()
