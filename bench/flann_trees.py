@@ -7,8 +7,8 @@ Builds FLANN forests of 1-4 randomized kd-trees over the SIFT of a manifest's `d
 pixels, the collection defaults of `geolocate.features.sift`), searches the query photos'
 features at several `--checks`, and prints per forest: resident bytes per feature (a fresh
 process, `bench/resident.py`), nearest-neighbour recall@1 of its `query` photos' features
-against brute force, and query features searched per second (one thread). The baseline is the default, 4 trees at 128
-checks, in the same run; the ratio columns are against it.
+against brute force, and query features searched per second (one thread). The baseline is
+the default, 4 trees at 128 checks, in the same run; the ratio columns are against it.
 
 FLANN's randomized trees split down to single points: two 32-byte nodes per feature and
 tree, whatever the data. The trees are the memory; the budget (`checks`, leaves visited
@@ -80,11 +80,11 @@ def main() -> None:
             "trees",
             "checks",
             "B/feature",
-            "× base",
+            "x base",
             "NN recall@1",
             "Δ points",
             "features/s",
-            "× base",
+            "x base",
         ),
         [
             (
