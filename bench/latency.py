@@ -75,9 +75,17 @@ def main() -> None:
     parser.add_argument("--prior-m", type=float, default=200.0)
     parser.add_argument("--data-dir", type=Path, default=None)
     parser.add_argument("--memory-budget-mb", type=int, default=6144)
+    parser.add_argument(
+        "--prepare-only",
+        action="store_true",
+        help="render, ingest and index the city, then stop (time it later on a quiet machine)",
+    )
     args = parser.parse_args()
 
     ws, world = prepare(args)
+    if args.prepare_only:
+        say(f"prepared {world}")
+        return
     cases, _ = load_queries(world / "manifest.csv")
     base = QueryOptions(memory_budget=args.memory_budget_mb << 20)
     arms = {
