@@ -12,7 +12,7 @@ import pytest
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
-from geolocate.ingest import bulk
+from geolocate.ingest import bulk, bulk_insert
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.ingest.sources import BadRow, Item, scan
 from geolocate.synth.positions import write_positions
@@ -164,7 +164,7 @@ def test_a_large_load_rebuilds_the_indexes_and_leaves_the_schema_as_it_was(
     with open(manifest, "a") as handle:  # a row listed twice: the unique rebuild catches it
         handle.write(manifest.read_text().splitlines()[1] + "\n")
     before = schema_of_images(engine)
-    monkeypatch.setattr(bulk, "BULK_MIN_ROWS", 1000)
+    monkeypatch.setattr(bulk_insert, "BULK_MIN_ROWS", 1000)
     first = bulk.register_manifest(engine, manifest, "c", max_pixels=1 << 27)
     assert first.rebuilt_indexes and first.failures == []
     assert (first.ingested, first.present) == (6000, 1)

@@ -11,16 +11,15 @@ a re-run gives exactly the uninterrupted result:
    is reported with its line and the same message as ever, and a row whose photo exists
    on disk is hashed and measured like any positions-only photo;
 3. rows already registered are dropped, the rest go into ``images`` in one
-   ``INSERT … SELECT`` that derives the projected point (a generated column). A load that
-   is large beside the table drops images' secondary indexes and foreign keys first and
-   rebuilds them after (sorted builds beat per-row inserts); readers of images wait for it;
+   ``INSERT … SELECT`` that derives the projected point (a generated column); a large load
+   rebuilds images' indexes after it (`geolocate.ingest.bulk_insert`);
 4. ANALYZE.
 """
 
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from contextlib import contextmanager, suppress
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -32,15 +31,13 @@ from sqlalchemy import Connection, Engine
 from geolocate.catalogue import collections
 from geolocate.catalogue.collections import Collection
 from geolocate.errors import RejectedItem
-from geolocate.ingest import bulk_read, bulk_sql, catalogue
+from geolocate.ingest import bulk_insert, bulk_read, bulk_sql, catalogue
+from geolocate.ingest.bulk_insert import savepoint
 from geolocate.ingest.sources import BadRow, Item, ManifestLayout, Tally
 from geolocate.ingest.worker import Failed, Scanned, scan_item
 
 CHUNK_BYTES = bulk_read.CHUNK_BYTES
 PYTHON_BATCH = 50_000  # rows checked in Python, registered per statement
-BULK_MIN_ROWS = 100_000  # smaller loads always insert into the live indexes
-BULK_SHARE = 0.5  # rebuild the indexes when the new rows are >= this share of the table
-LOCK_TIMEOUT = "10s"  # waiting longer for readers to leave images: insert row by row
 SRID_SAMPLE_ROWS = 100_000  # a new collection's SRID: the UTM zone of its first rows' median
 SESSION = {"work_mem": "256MB", "maintenance_work_mem": "1GB"}
 TEMP_BUFFERS = "256MB"  # the staging table's pages stay in memory
@@ -92,17 +89,6 @@ def register_manifest(
     return outcome
 
 
-@contextmanager
-def _savepoint(cur: Cur, name: str) -> Iterator[None]:
-    cur.execute(f"SAVEPOINT {name}")
-    try:
-        yield
-    except BaseException:
-        cur.execute(f"ROLLBACK TO SAVEPOINT {name}")
-        raise
-    cur.execute(f"RELEASE SAVEPOINT {name}")
-
-
 class _Load:
     """One manifest's load, inside the caller's transaction."""
 
@@ -131,10 +117,13 @@ class _Load:
         for key, value in SESSION.items():
             self.cur.execute("SELECT set_config(%s, %s, true)", (key, value))
         # Only before the session's first temporary table (a pooled session may have had one).
-        with suppress(errors.InvalidParameterValue), _savepoint(self.cur, "temp_buffers"):
+        with (
+            suppress(errors.InvalidParameterValue),
+            savepoint(self.cur, "temp_buffers"),
+        ):
             self.cur.execute("SELECT set_config('temp_buffers', %s, true)", (TEMP_BUFFERS,))
         # A killed client must not leave its backend working (and holding locks) to the end.
-        with suppress(errors.UndefinedObject), _savepoint(self.cur, "session_check"):
+        with suppress(errors.UndefinedObject), savepoint(self.cur, "session_check"):
             self.cur.execute("SET LOCAL client_connection_check_interval = 1000")
         self.staging = bulk_sql.create_staging(self.cur, layout)
 
@@ -156,7 +145,7 @@ class _Load:
 
     def _copy(self, statement: Any, chunk: bulk_read.Chunk) -> bool:
         try:
-            with _savepoint(self.cur, "chunk"):
+            with savepoint(self.cur, "chunk"):
                 self.cur.execute("SELECT setval('manifest_line', %s, false)", (chunk.first_line,))
                 with self.cur.copy(statement) as copy:
                     copy.write(chunk.data)
@@ -286,82 +275,12 @@ class _Load:
         return self._collection([(float(lon_median), float(lat_median))])
 
     def _insert(self, col: Collection, staged: int) -> int:
-        cur = self.cur
         params = {"c": col.id, "srid": col.srid, "prefix": self.layout.base_prefix}
-        new = staged - self._drop_registered(params)
-        if new == 0:
-            return 0
-        cur.execute(
-            "SELECT greatest(reltuples, 0)::bigint FROM pg_class WHERE oid = 'images'::regclass"
+        inserted, rebuilt = bulk_insert.insert_new(
+            self.cur, self.staging, params, staged, self.outcome.timed
         )
-        table_rows = int(cur.fetchone()[0])  # type: ignore[index]
-        if new >= BULK_MIN_ROWS and new >= BULK_SHARE * table_rows:
-            inserted = self._rebuilding_insert(params)
-            if inserted is not None:
-                self.outcome.rebuilt_indexes = True
-                return inserted
-        t = time.perf_counter()
-        try:
-            with _savepoint(cur, "plain"):
-                cur.execute(bulk_sql.insert_statement(self.staging, careful=False), params)
-                inserted = cur.rowcount
-        except errors.UniqueViolation:  # a path listed twice, or a concurrent writer
-            cur.execute(bulk_sql.insert_statement(self.staging, careful=True), params)
-            inserted = cur.rowcount
-        if inserted >= BULK_MIN_ROWS:
-            cur.execute("ANALYZE images")
-        self.outcome.timed("insert", t)
+        self.outcome.rebuilt_indexes |= rebuilt
         return inserted
-
-    def _drop_registered(self, params: dict[str, object]) -> int:
-        """Take the rows already in the collection out of the staging table; how many."""
-        self.cur.execute(
-            sql.SQL(
-                "DELETE FROM manifest_rows r USING images i "
-                "WHERE i.collection_id = %(c)s AND i.source_path = %(prefix)s || r.{}"
-            ).format(self.staging.col("path")),
-            params,
-        )
-        return self.cur.rowcount
-
-    def _rebuilding_insert(self, params: dict[str, object]) -> int | None:
-        """Insert with images' indexes dropped and rebuilt; None when that cannot be: readers
-        hold images past LOCK_TIMEOUT, or this role may not alter the table (not its owner).
-        """
-        cur = self.cur
-        for attempt in (1, 2):
-            try:
-                with _savepoint(cur, "rebuild"):
-                    cur.execute(f"SET LOCAL lock_timeout = '{LOCK_TIMEOUT}'")
-                    cur.execute("LOCK TABLE images IN ACCESS EXCLUSIVE MODE")
-                    cur.execute("SET LOCAL lock_timeout = 0")
-                    self._drop_registered(params)  # what a concurrent writer added meanwhile
-                    if attempt == 2:  # a path listed twice: keep its first line
-                        p = self.staging.col("path")
-                        cur.execute(
-                            sql.SQL(
-                                "DELETE FROM manifest_rows a USING manifest_rows b "
-                                "WHERE a.{p} = b.{p} AND a.line > b.line"
-                            ).format(p=p)
-                        )
-                    t = time.perf_counter()
-                    rebuild = bulk_sql.images_rebuild(cur)
-                    for statement in rebuild.drops:
-                        cur.execute(statement)
-                    cur.execute(bulk_sql.insert_statement(self.staging, careful=False), params)
-                    inserted = cur.rowcount
-                    self.outcome.timed("insert", t)
-                    t = time.perf_counter()
-                    for statement in rebuild.creates:
-                        cur.execute(statement)
-                    cur.execute("ANALYZE images")
-                    self.outcome.timed("indexes", t)
-                    return inserted
-            except errors.UniqueViolation:
-                continue
-            except (errors.LockNotAvailable, errors.DeadlockDetected, errors.InsufficientPrivilege):
-                return None
-        return None
 
     def _clear_failures(self, col: Collection) -> None:
         self.cur.execute(
