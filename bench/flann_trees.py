@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/flann_trees.py                         # real SIFT: the Lund photos
     .venv/bin/python bench/flann_trees.py --manifest ../shared/data/brighton/manifest.csv
+    .venv/bin/python bench/flann_trees.py --data-dir D --collection C --manifest CITY/manifest.csv
 
 Builds FLANN forests of 1-4 randomized kd-trees over the SIFT of a manifest's `db` photos (real
 pixels, the collection defaults of `geolocate.features.sift`), searches the query photos'
@@ -13,7 +14,8 @@ the default, 4 trees at 128 checks, in the same run; the ratio columns are again
 FLANN's randomized trees split down to single points: two 32-byte nodes per feature and
 tree, whatever the data. The trees are the memory; the budget (`checks`, leaves visited
 over all trees together) is the time. This table says which pair holds the default's
-recall for less memory, and at what speed.
+recall for less memory, and at what speed. With ``--collection``, the database is that
+collection's largest cell (the features its index holds), the queries still the manifest's.
 """
 
 import argparse
@@ -27,11 +29,17 @@ from pathlib import Path
 import numpy as np
 from backends import SHARED, exact_nn, print_table, resident  # bench/ is the script's folder
 
+from geolocate.catalogue import cellsets
+from geolocate.config import Settings
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import LoadedIndex, build
+from geolocate.index.gather import gather
 from geolocate.index.rows import ROW_DTYPE
+from geolocate.workspace import Workspace
+
+REPEATS = 3
 
 
 def features(manifest: Path, role: str) -> np.ndarray:
@@ -44,19 +52,40 @@ def features(manifest: Path, role: str) -> np.ndarray:
     return np.concatenate([extract(load_gray(p).gray)["desc"] for p in photos])
 
 
+def largest_cell(data_dir: Path, collection: str) -> np.ndarray:
+    """The descriptors of the collection's largest cell, as its index holds them."""
+    ws = Workspace.open(Settings(data_dir=data_dir), collection)
+    with ws.engine.connect() as conn:
+        cell = conn.exec_driver_sql(
+            "SELECT cell_id FROM cell_stats WHERE collection = %(c)s "
+            "ORDER BY n_features DESC LIMIT 1",
+            {"c": collection},
+        ).scalar_one()
+        desc, _ = gather(conn, data_dir, cellsets.members(conn, cell))
+    ws.engine.dispose()
+    return desc
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--manifest", type=Path, default=SHARED / "lund" / "manifest.csv")
+    parser.add_argument("--data-dir", type=Path, help="with --collection: a geolocate data folder")
+    parser.add_argument("--collection", help="its largest cell is the database")
     parser.add_argument("--trees", default="1,2,3,4")
     parser.add_argument("--checks", default="64,128,192,256,384")
     args = parser.parse_args()
     trees = [int(t) for t in args.trees.split(",")]
     budgets = [int(c) for c in args.checks.split(",")]
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}")
-    desc, queries = features(args.manifest, "db"), features(args.manifest, "query")
+    if args.collection:
+        desc = largest_cell(args.data_dir or Settings().data_dir, args.collection)
+    else:
+        desc = features(args.manifest, "db")
+    queries = features(args.manifest, "query")
     truth = exact_nn(desc, queries)
     rows = np.zeros(len(desc), ROW_DTYPE)
-    print(f"{args.manifest}: {len(desc)} db features, {len(queries)} query features")
+    source = f"collection {args.collection}'s largest cell" if args.collection else args.manifest
+    print(f"database: {len(desc)} features ({source}); {len(queries)} query features")
     scratch = Path(tempfile.mkdtemp(prefix="glt-trees-"))
     table: list[tuple[float, float, float, int, int]] = []  # bytes, recall, per_s, trees, checks
     try:
@@ -65,9 +94,12 @@ def main() -> None:
             bytes_per = resident(folder, manifest.to_json())
             index = LoadedIndex(folder, manifest)
             for checks in budgets:
-                t0 = time.perf_counter()
-                _, dist = index.search(queries, 4, checks)
-                per_s = len(queries) / (time.perf_counter() - t0)
+                best = float("inf")
+                for _ in range(REPEATS):  # the fastest of a few: what load left alone
+                    t0 = time.perf_counter()
+                    _, dist = index.search(queries, 4, checks)
+                    best = min(best, time.perf_counter() - t0)
+                per_s = len(queries) / best
                 recall = float(np.mean(dist[:, 0] <= truth + 0.5))
                 table.append((bytes_per, recall, per_s, t, checks))
             index.close()
