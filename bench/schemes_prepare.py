@@ -26,13 +26,31 @@ def say(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def log(event: Event) -> None:
-    """Progress of the stages as log lines on stderr (a bench runs unattended)."""
-    if event.note:
-        say(event.note)
+class LogLines:
+    """Progress of the stages as log lines on stderr (a bench runs unattended): the notes,
+    and each counted task at every tenth of its total, with the time it has taken so far
+    and what is left at that pace."""
+
+    def __init__(self) -> None:
+        self.tasks: dict[str, tuple[int, int, float]] = {}  # task -> done, total, started
+
+    def __call__(self, event: Event) -> None:
+        if event.note:
+            say(event.note)
+        if event.total is not None:
+            self.tasks[event.task] = (0, event.total, time.perf_counter())
+        elif event.advance and event.task in self.tasks:
+            done, total, started = self.tasks[event.task]
+            step = max(1, total // 10)
+            now = done + event.advance
+            self.tasks[event.task] = (now, total, started)
+            if now // step > done // step or now == total:
+                spent = time.perf_counter() - started
+                left = spent / now * (total - now)
+                say(f"    {event.task}: {now}/{total}, {spent / 60:.1f} min, ~{left / 60:.0f} left")
 
 
-PROGRESS: Progress = log
+PROGRESS: Progress = LogLines()
 
 
 class Steps:
