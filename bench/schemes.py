@@ -35,6 +35,7 @@ from schemes_prepare import (  # bench/ is the script's folder
 )
 from schemes_report import write_outputs, write_results
 
+from geolocate.catalogue import runs as catalogue_runs
 from geolocate.config import Settings
 from geolocate.database import open_catalogue
 from geolocate.evaluate import runs
@@ -101,6 +102,19 @@ def evaluate_all(
     return done
 
 
+def stored_only(ws: Workspace, specs: list[RunSpec]) -> tuple[list[RunSpec], dict[str, int]]:
+    """The specs with a stored run (the newest of its label, whatever code made it), and
+    label -> run id: what a bench still evaluating, or stopped, has so far."""
+    with ws.engine.connect() as conn:
+        listed = catalogue_runs.list_runs(conn, ws.collection)
+    newest = {r.label: r.id for r in listed}  # newest last: the last one wins
+    present = [s for s in specs if label_of(s) in newest]
+    for s in specs:
+        if s not in present:
+            say(f"[5] not stored yet: {label_of(s)}")
+    return present, {label_of(s): newest[label_of(s)] for s in present}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=int, default=10_000)
@@ -134,6 +148,12 @@ def main() -> None:
         "--prepare-only",
         action="store_true",
         help="stop after the cell sets and indexes (the evaluations run on the next call)",
+    )
+    parser.add_argument(
+        "--stored-only",
+        action="store_true",
+        help="evaluate nothing: report the runs stored so far (a bench still running, or "
+        "stopped), the first column's run among them",
     )
     args = parser.parse_args()
 
@@ -180,7 +200,14 @@ def main() -> None:
         for prior in (None, args.prior_m)
         for col, scheme, set_id in columns
     ]
-    run_ids = evaluate_all(ws, world, specs, args, steps, out)
+    if args.stored_only:
+        specs, run_ids = stored_only(ws, specs)
+        if not any(s.name == columns[0][0] for s in specs):
+            raise SystemExit(f"no stored run of {columns[0][0]} yet: nothing to compare against")
+    else:
+        run_ids = evaluate_all(ws, world, specs, args, steps, out)
+    with engine.connect() as conn:
+        made_by = sorted({runs.load(conn, i).code_version for i in run_ids.values()})
     conditions: dict[str, Any] = {
         "images": args.images,
         "ingested": n_ready,
@@ -192,7 +219,7 @@ def main() -> None:
         "workers": args.workers,
         "cores": os.cpu_count(),
         "load_before": [round(v, 2) for v in load_before],
-        "code_version": runs.code_version(),
+        "code_version": ", ".join(made_by),  # of the runs: reused ones may be older
         "world": str(world),
         "collection": collection,
         "notes": notes,

@@ -5,7 +5,7 @@ it only reads the stored runs and cell sets.
 """
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -45,7 +45,7 @@ def _bytes(n: int) -> str:
     return f"{n / 2**20:,.1f} MiB"
 
 
-def set_table(engine: Engine, collection: str, specs: list[Spec]) -> tuple[str, dict[str, Any]]:
+def set_table(engine: Engine, collection: str, specs: Sequence[Spec]) -> tuple[str, dict[str, Any]]:
     seen: dict[str, Spec] = {}
     for s in specs:
         seen.setdefault(s.name, s)
@@ -112,7 +112,7 @@ def _first_ranks(side: paired.Side, within_m: float) -> np.ndarray:
 def write_outputs(
     engine: Engine,
     out: Path,
-    specs: list[Spec],
+    specs: Sequence[Spec],
     labels: list[str],
     run_ids: dict[str, int],
     conditions: dict[str, Any],
