@@ -35,6 +35,7 @@ from schemes_prepare import (  # bench/ is the script's folder
 )
 from schemes_report import write_outputs, write_results
 
+from geolocate.catalogue import cellsets, collections
 from geolocate.catalogue import runs as catalogue_runs
 from geolocate.config import Settings
 from geolocate.database import open_catalogue
@@ -57,9 +58,12 @@ class RunSpec:
     prior_m: float | None
 
 
+LABEL_PREFIX = "bench schemes: "
+
+
 def label_of(spec: RunSpec) -> str:
     prior = "no prior" if spec.prior_m is None else f"prior {spec.prior_m:g} m"
-    return f"bench schemes: {spec.name}, {prior}"
+    return f"{LABEL_PREFIX}{spec.name}, {prior}"
 
 
 def evaluate_all(
@@ -102,17 +106,29 @@ def evaluate_all(
     return done
 
 
-def stored_only(ws: Workspace, specs: list[RunSpec]) -> tuple[list[RunSpec], dict[str, int]]:
-    """The specs with a stored run (the newest of its label, whatever code made it), and
-    label -> run id: what a bench still evaluating, or stopped, has so far."""
+def stored_specs(ws: Workspace) -> tuple[list[RunSpec], dict[str, int]]:
+    """The bench's runs stored so far (the newest of each label, whatever code made it) in
+    the bench's column order, and label -> run id: what a bench still evaluating, or
+    stopped, has so far. Nothing is built or checked: only the stored runs are read."""
     with ws.engine.connect() as conn:
+        col = collections.require(conn, ws.collection)
+        serving = cellsets.get(conn, col).id
         listed = catalogue_runs.list_runs(conn, ws.collection)
-    newest = {r.label: r.id for r in listed}  # newest last: the last one wins
-    present = [s for s in specs if label_of(s) in newest]
-    for s in specs:
-        if s not in present:
-            say(f"[5] not stored yet: {label_of(s)}")
-    return present, {label_of(s): newest[label_of(s)] for s in present}
+    newest = {r.label: r for r in listed if r.label and r.label.startswith(LABEL_PREFIX)}
+    specs = []
+    for label, run in newest.items():
+        name, prior = label.removeprefix(LABEL_PREFIX).rsplit(", ", 1)
+        prior_m = None if prior == "no prior" else float(prior.split()[1])
+        specs.append(RunSpec(name, run.params["scheme"], run.params["cell_set_id"], prior_m))
+
+    def column(spec: RunSpec) -> tuple[int, int]:  # serving dynamic, fixed, single, the rest
+        order = {"fixed": 1, "single": 2}.get(spec.scheme, 0 if spec.set_id == serving else 3)
+        return order, spec.set_id
+
+    specs.sort(key=lambda spec: (spec.prior_m is not None, spec.prior_m or 0.0, column(spec)))
+    if not specs or column(specs[0])[0] != 0:
+        raise SystemExit(f"{ws.collection}: no stored run of the serving dynamic set yet")
+    return specs, {label_of(spec): newest[label_of(spec)].id for spec in specs}
 
 
 def main() -> None:
@@ -159,7 +175,6 @@ def main() -> None:
 
     settings = Settings(data_dir=args.data_dir) if args.data_dir else Settings()
     data_dir = settings.data_dir
-    load_before = os.getloadavg()
     steps = Steps()
     engine = open_catalogue(settings)
     steps.done("open catalogue")
@@ -170,6 +185,13 @@ def main() -> None:
     out = args.out or data_dir / "bench-schemes" / f"results-{name}"
 
     ws = Workspace(engine, data_dir, collection)
+    if args.stored_only:
+        specs, run_ids = stored_specs(ws)
+        with engine.connect() as conn:
+            n_ready = collections.image_counts(conn, ws.require())["n_ready"]
+        n_maxes = sorted({int(s.name.split()[1]) for s in specs if s.scheme == "dynamic"})
+        report(ws, world, specs, run_ids, args, steps, out, n_ready, n_maxes, ["stored runs"])
+        return
     render(world, args, steps)
     n_ready = ingest_db(ws, world, args.workers, steps)
     main_n = max(6, n_ready // 10)
@@ -200,12 +222,24 @@ def main() -> None:
         for prior in (None, args.prior_m)
         for col, scheme, set_id in columns
     ]
-    if args.stored_only:
-        specs, run_ids = stored_only(ws, specs)
-        if not any(s.name == columns[0][0] for s in specs):
-            raise SystemExit(f"no stored run of {columns[0][0]} yet: nothing to compare against")
-    else:
-        run_ids = evaluate_all(ws, world, specs, args, steps, out)
+    run_ids = evaluate_all(ws, world, specs, args, steps, out)
+    report(ws, world, specs, run_ids, args, steps, out, n_ready, n_maxes, notes)
+
+
+def report(
+    ws: Workspace,
+    world: Path,
+    specs: list[RunSpec],
+    run_ids: dict[str, int],
+    args: argparse.Namespace,
+    steps: Steps,
+    out: Path,
+    n_ready: int,
+    n_maxes: list[int],
+    notes: list[str],
+) -> None:
+    """Tables, plots, results.md and results.json of these runs."""
+    engine = ws.engine
     with engine.connect() as conn:
         made_by = sorted({runs.load(conn, i).code_version for i in run_ids.values()})
     conditions: dict[str, Any] = {
@@ -218,10 +252,10 @@ def main() -> None:
         "prior_m": args.prior_m,
         "workers": args.workers,
         "cores": os.cpu_count(),
-        "load_before": [round(v, 2) for v in load_before],
+        "load_before": [round(v, 2) for v in steps.load_before],
         "code_version": ", ".join(made_by),  # of the runs: reused ones may be older
         "world": str(world),
-        "collection": collection,
+        "collection": ws.collection,
         "notes": notes,
     }
     markdown, doc, files = write_outputs(

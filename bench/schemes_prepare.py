@@ -5,6 +5,7 @@ Kept apart from the evaluations and the main function so that each file reads on
 """
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -57,6 +58,7 @@ class Steps:
     """Wall seconds per step, and which steps only reused what was there."""
 
     def __init__(self) -> None:
+        self.load_before = os.getloadavg()
         self.seconds: dict[str, float] = {}
         self.reused: dict[str, bool] = {}
         self._t = time.perf_counter()
