@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import Engine, text
+from sqlalchemy import Connection, Engine, text
 from typer.testing import CliRunner
 
 from geolocate.catalogue import cellsets
@@ -84,19 +84,23 @@ def exact_nn(desc: np.ndarray, queries: np.ndarray) -> np.ndarray:
     return np.maximum(out, 0)
 
 
+def largest_cell(conn: Connection, root: Path, collection: str) -> tuple[np.ndarray, np.ndarray]:
+    """The descriptors and rows of the collection's largest cell, as its index holds them."""
+    cell = conn.execute(
+        text(
+            "SELECT cell_id FROM cell_stats WHERE collection = :c ORDER BY n_features DESC LIMIT 1"
+        ),
+        {"c": collection},
+    ).scalar_one()
+    return gather(conn, root, cellsets.members(conn, cell))
+
+
 def cell_table(
     engine: Engine, root: Path, collection: str, query_photos: list[Path]
 ) -> list[tuple[str, ...]]:
     """Memory, NN recall@1 and features/s of each backend on the collection's largest cell."""
     with engine.connect() as conn:
-        cell = conn.execute(
-            text(
-                "SELECT cell_id FROM cell_stats WHERE collection = :c "
-                "ORDER BY n_features DESC LIMIT 1"
-            ),
-            {"c": collection},
-        ).scalar_one()
-        desc, rows = gather(conn, root, cellsets.members(conn, cell))
+        desc, rows = largest_cell(conn, root, collection)
     feats = np.concatenate([extract(load_gray(p).gray)["desc"] for p in query_photos])
     truth = exact_nn(desc, feats)
     out = []

@@ -27,15 +27,19 @@ import time
 from pathlib import Path
 
 import numpy as np
-from backends import SHARED, exact_nn, print_table, resident  # bench/ is the script's folder
+from backends import (  # bench/ is the script's folder
+    SHARED,
+    exact_nn,
+    largest_cell,
+    print_table,
+    resident,
+)
 
-from geolocate.catalogue import cellsets
 from geolocate.config import Settings
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import LoadedIndex, build
-from geolocate.index.gather import gather
 from geolocate.index.rows import ROW_DTYPE
 from geolocate.workspace import Workspace
 
@@ -52,20 +56,6 @@ def features(manifest: Path, role: str) -> np.ndarray:
     return np.concatenate([extract(load_gray(p).gray)["desc"] for p in photos])
 
 
-def largest_cell(data_dir: Path, collection: str) -> np.ndarray:
-    """The descriptors of the collection's largest cell, as its index holds them."""
-    ws = Workspace.open(Settings(data_dir=data_dir), collection)
-    with ws.engine.connect() as conn:
-        cell = conn.exec_driver_sql(
-            "SELECT cell_id FROM cell_stats WHERE collection = %(c)s "
-            "ORDER BY n_features DESC LIMIT 1",
-            {"c": collection},
-        ).scalar_one()
-        desc, _ = gather(conn, data_dir, cellsets.members(conn, cell))
-    ws.engine.dispose()
-    return desc
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--manifest", type=Path, default=SHARED / "lund" / "manifest.csv")
@@ -78,7 +68,11 @@ def main() -> None:
     budgets = [int(c) for c in args.checks.split(",")]
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}")
     if args.collection:
-        desc = largest_cell(args.data_dir or Settings().data_dir, args.collection)
+        settings = Settings(data_dir=args.data_dir) if args.data_dir else Settings()
+        ws = Workspace.open(settings, args.collection)
+        with ws.engine.connect() as conn:
+            desc, _ = largest_cell(conn, ws.data_dir, args.collection)
+        ws.engine.dispose()
     else:
         desc = features(args.manifest, "db")
     queries = features(args.manifest, "query")
