@@ -5,11 +5,16 @@ import json
 from pathlib import Path
 
 import pytest
-from flow import cli
+from flow import cli, metres
 from photos import shared_data
 from PIL import Image
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
+
+from geolocate.query.pipeline import Localizer, QueryOptions
+from geolocate.workspace import Workspace
+
+WITHIN_80M = 5  # of the small city's 13 queries with true matches: measured 5 (the build is seeded)
 
 
 def counts(engine: Engine) -> tuple[int, ...]:
@@ -22,6 +27,52 @@ def counts(engine: Engine) -> tuple[int, ...]:
                 )
             ).one()
         )
+
+
+def queries_of_the_city(
+    engine: Engine, db_url: URL, data: Path, collection: str, city: Path
+) -> None:
+    """The city the demo built, queried as a user would: ``query --batch`` lands a share of
+    the hard synthetic queries (occluders, blur, other focal lengths, city-wide repeated
+    facades), and early stopping changes no answer.
+
+    Run on the demo's own catalogue rather than a city of its own: rendering, ingesting and
+    indexing the same 240 images twice cost CI about 100 s.
+    """
+    with open(city / "manifest.csv", newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r["role"] == "query" and r["matches"]]
+    batch = data / "queries.txt"
+    batch.write_text("".join(f"{city / r['path']}\n" for r in rows))
+    result = cli(
+        db_url, data, "query", "--batch", str(batch), "-c", collection, "-k", "3", "--json",
+        "--explain",
+    )  # fmt: skip
+    answers = {Path(a["photo"]).name: a for a in map(json.loads, result.stdout.splitlines())}
+    assert len(answers) == len(rows) >= 10
+    within = 0
+    for r in rows:
+        found = answers[Path(r["path"]).name].get("results") or []
+        if (
+            found
+            and metres(found[0]["lat"], found[0]["lon"], float(r["lat"]), float(r["lon"])) <= 80
+        ):
+            within += 1
+    assert within >= WITHIN_80M, f"{within} of {len(rows)} queries localized within 80 m"
+
+    # Early stopping (what query does) skips candidates that cannot change the answer: the
+    # same ranked top and confidence as verifying every candidate, with fewer RANSAC runs.
+    full = Localizer(Workspace(engine, data, collection), QueryOptions(top=3, exhaustive=True))
+    runs = {"stop": 0, "full": 0}
+    for r in rows:
+        stop, every = answers[Path(r["path"]).name], full.localize(city / r["path"])
+        assert [(x["image_id"], x["score"]) for x in stop["results"]] == [
+            (x.image_id, x.inliers) for x in every.ranked
+        ]
+        assert stop["estimate"]["confidence"] == every.estimate.confidence
+        runs["stop"] += stop["explain"]["ransac_runs"]
+        runs["full"] += every.ransac_runs
+    full.close()
+    assert runs["stop"] < runs["full"], runs
 
 
 def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path: Path) -> None:
@@ -48,6 +99,8 @@ def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path
         found = sum("1" in r["top_is_match"].split(";")[:k] for r in known)
         assert summary["precision"][str(k)] == pytest.approx(found / len(known), rel=1e-14)
     assert summary["precision"]["50"] > 0.3, "the small city should localize some queries"
+
+    queries_of_the_city(engine, db_url, tmp_path, result["collection"], Path(result["world"]))
 
     before = counts(engine)
     again = cli(db_url, tmp_path, "demo", "--small", "-o", str(out), "--json")

@@ -12,6 +12,7 @@ import pytest
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
+from geolocate.database import make_engine
 from geolocate.ingest import bulk, bulk_insert
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.ingest.sources import BadRow, Item, scan
@@ -223,14 +224,42 @@ def _gone(engine: Engine, pid: int, timeout: float = 120.0) -> None:
     raise AssertionError(f"backend {pid} still runs after its client was killed")
 
 
+KILLED_ROWS = 400_000  # enough for the load to dwell in each stage the test kills it in
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(
+    module_db_url: URL, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, tuple[float, float, float | None]]]:
+    """The manifest the kill tests load, and what an uninterrupted load of it stores (one
+    reference for the three stages; loading it was a third of each test's time)."""
+    folder = tmp_path_factory.mktemp("killed")
+    manifest = folder / "positions.csv"
+    write_positions(manifest, KILLED_ROWS, seed=5)
+    done = subprocess.run(
+        _cli(module_db_url, folder / "data", str(manifest), "-c", "reference"),
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    engine = make_engine(module_db_url)
+    try:
+        return manifest, stored(engine, "reference")
+    finally:
+        engine.dispose()
+
+
 @pytest.mark.parametrize(
     "stage", ["COPY manifest_rows%", "INSERT INTO images%", "%ADD CONSTRAINT%"]
 )
 def test_kill_9_mid_load_leaves_nothing_and_a_rerun_is_exact(
-    engine: Engine, db_url: URL, tmp_path: Path, stage: str
+    engine: Engine,
+    db_url: URL,
+    tmp_path: Path,
+    stage: str,
+    uninterrupted: tuple[Path, dict[str, tuple[float, float, float | None]]],
 ) -> None:
-    manifest = tmp_path / "positions.csv"
-    write_positions(manifest, 400_000, seed=5)
+    manifest, expected = uninterrupted
     data = tmp_path / "data"
     before = schema_of_images(engine)
     proc = subprocess.Popen(_cli(db_url, data, str(manifest), "-c", "killed"))
@@ -250,12 +279,8 @@ def test_kill_9_mid_load_leaves_nothing_and_a_rerun_is_exact(
         _cli(db_url, data, str(manifest), "-c", "killed", "--json"), capture_output=True, text=True
     )
     assert rerun.returncode == 0, rerun.stderr
-    ref = subprocess.run(
-        _cli(db_url, data, str(manifest), "-c", "reference"), capture_output=True, text=True
-    )
-    assert ref.returncode == 0, ref.stderr
-    killed, expected = stored(engine, "killed"), stored(engine, "reference")
-    assert len(killed) == 400_000 and killed == expected
+    killed = stored(engine, "killed")
+    assert len(killed) == KILLED_ROWS and killed == expected
     assert schema_of_images(engine) == before
 
 

@@ -4,12 +4,11 @@ import json
 import shutil
 from pathlib import Path
 
-from flow import cli, metres, prepared, runner
+from flow import cli, metres, prepared
 from photos import bomb, manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
-from geolocate.cli import app
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.workspace import Workspace
 
@@ -208,64 +207,6 @@ def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_pat
     assert len(pngs) == 3 and all(p.stat().st_size > 10_000 for p in pngs)
 
 
-def test_synthetic_city_end_to_end(engine: Engine, db_url: URL, tmp_path: Path) -> None:
-    """Render, ingest, split, index, query: a world whose answers are known.
-
-    The synthetic queries are hard on purpose (occluders, blur, other focal lengths, and
-    city-wide repeated facades), so the bar is a share of them, measured at 6 of 13.
-    """
-    import csv
-
-    city = tmp_path / "city"
-    rendered = runner.invoke(
-        app, ["synth", "city", str(city), "--images", "240", "--queries", "16", "--seed", "11"]
-    )
-    assert rendered.exit_code == 0, rendered.output
-    ingest(
-        Workspace(engine, tmp_path, "city"),
-        [city / "manifest.csv"],
-        IngestOptions(role="db", workers=2),
-    )
-    assert cli(db_url, tmp_path, "cells", "build", "-c", "city", "--n-max", "60").exit_code == 0
-    assert cli(db_url, tmp_path, "index", "build", "-c", "city").exit_code == 0
-    with open(city / "manifest.csv", newline="") as handle:
-        rows = [r for r in csv.DictReader(handle) if r["role"] == "query" and r["matches"]]
-    batch = tmp_path / "queries.txt"
-    batch.write_text("".join(f"{city / r['path']}\n" for r in rows))
-    result = cli(db_url, tmp_path, "query", "--batch", str(batch), "-c", "city", "--json")
-    answers = {Path(a["photo"]).name: a for a in map(json.loads, result.stdout.splitlines())}
-    assert len(answers) == len(rows) >= 10
-    within = 0
-    for r in rows:
-        found = answers[Path(r["path"]).name].get("results") or []
-        if (
-            found
-            and metres(found[0]["lat"], found[0]["lon"], float(r["lat"]), float(r["lon"])) <= 80
-        ):
-            within += 1
-    assert within >= 5, f"{within} of {len(rows)} queries localized within 80 m"
-
-    # Early stopping skips candidates that cannot change the answer: same ranked top and
-    # confidence as verifying every candidate, with fewer RANSAC runs.
-    from geolocate.query.pipeline import Localizer, QueryOptions
-
-    ws = Workspace(engine, tmp_path, "city")
-    stop = Localizer(ws, QueryOptions(top=3))
-    full = Localizer(ws, QueryOptions(top=3, exhaustive=True))
-    runs = {"stop": 0, "full": 0}
-    for r in rows:
-        a, b = stop.localize(city / r["path"]), full.localize(city / r["path"])
-        assert [(x.image_id, x.inliers) for x in a.ranked] == [
-            (x.image_id, x.inliers) for x in b.ranked
-        ]
-        assert a.estimate.confidence == b.estimate.confidence
-        runs["stop"] += a.ransac_runs
-        runs["full"] += b.ransac_runs
-    stop.close()
-    full.close()
-    assert runs["stop"] < runs["full"], runs
-
-
 def test_pooled_verification_stops_early_without_changing_the_answer(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -302,6 +243,6 @@ def test_pooled_verification_stops_early_without_changing_the_answer(
     assert overlap > 0, "the cells overlap, so images are offered by several cells"
     # each image once (at most the distinct images offered); Lund's images all lie within
     # 100 m of each other, so no rival bounds the rest and nothing may be skipped here (the
-    # synthetic city's test sees early stops)
+    # small demo city in test_demo.py sees early stops)
     assert verified["early stop"] <= verified["exhaustive"] <= offered - overlap
     assert verified["exhaustive"] < verified["per cell"] == offered
