@@ -9,7 +9,6 @@ training answers would promise more precision than it gives).
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 L2 = 1.0  # penalty on the standardized weights (not on the intercept)
 
@@ -47,6 +46,8 @@ def fit(x: np.ndarray, y: np.ndarray, l2: float = L2) -> Logistic:
     start = np.zeros(d + 1)
     rate = float(np.clip(y.mean(), 1e-3, 1 - 1e-3))
     start[d] = np.log(rate / (1 - rate))
+    from scipy.optimize import minimize  # imported here: only calibrate fits
+
     found = minimize(loss, start, jac=True, method="L-BFGS-B")
     return Logistic(mean, scale, found.x[:d], float(found.x[d]))
 

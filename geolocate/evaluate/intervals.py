@@ -22,7 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import binomtest
 
 CONFIDENCE = 0.95
 RESAMPLES = 9_999
@@ -79,6 +78,8 @@ def wilson(successes: int, n: int, confidence: float = CONFIDENCE) -> Interval |
         return None
     if not 0 <= successes <= n:
         raise ValueError(f"successes {successes} outside 0..{n}")
+    from scipy.stats import binomtest  # 1.2 s to import: every command would pay it
+
     ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
     return Interval(float(ci.low), float(ci.high))
 
