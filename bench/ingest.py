@@ -5,7 +5,10 @@
 2. Bytes on disk per stored feature, keypoints included. Target <= 150.
 3. Positions only: a `geolocate synth positions` manifest registered in a fresh catalogue
    (rows/s, per step), beside a plain COPY of the same file into an index-free table, and
-   the re-run (every row present). Targets: >= 100k rows/s, ratio to COPY >= 0.5.
+   the re-run (every row present). Targets: >= 100k rows/s, ratio to COPY >= 0.5. A second
+   baseline, the floor: the same COPY into the shape of a catalogue row (its generated
+   points) with its unique path btree and GiST, no checks: no load of indexed catalogue
+   rows can beat it, so its ratio to the plain COPY bounds what the target can reach.
 
     .venv/bin/python bench/ingest.py [--photos 96] [--positions 1000000] [--workers 2]
     .venv/bin/python bench/ingest.py --photos 0 --positions 10000000   # positions only
@@ -120,6 +123,41 @@ def plain_copy(engine: Engine, manifest: Path) -> float:
     return seconds
 
 
+def catalogue_floor(engine: Engine, manifest: Path) -> float:
+    """Seconds to COPY the file into the shape of a catalogue row: the same columns plus the
+    two points PostgreSQL generates (WGS84 and projected), then the unique path btree and the
+    GiST images has. No checks, no deduplication, no collection: what any load that stores
+    these rows must at least pay, whatever its method."""
+    url = engine.url.set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(url) as conn:
+        conn.execute(
+            "CREATE TABLE floor_rows (path text, lat float8, lon float8, heading float8, "
+            "geom_wgs84 geometry(Point, 4326) GENERATED ALWAYS AS "
+            "(ST_SetSRID(ST_MakePoint(lon, lat), 4326)) STORED, "
+            "geom geometry(Point) GENERATED ALWAYS AS "
+            "(ST_Transform(ST_SetSRID(ST_MakePoint(lon, lat), 4326), 32633)) STORED)"
+        )
+        conn.commit()
+        t0 = time.perf_counter()
+        with (
+            open(manifest, "rb") as handle,
+            conn.cursor() as cur,
+            cur.copy(
+                "COPY floor_rows (path, lat, lon, heading) FROM STDIN (FORMAT csv, HEADER)"
+            ) as copy,
+        ):
+            while block := handle.read(bulk.CHUNK_BYTES):
+                copy.write(block)
+        conn.execute(f"SET maintenance_work_mem = '{bulk.SESSION['maintenance_work_mem']}'")
+        conn.execute("CREATE UNIQUE INDEX ON floor_rows (path)")
+        conn.execute("CREATE INDEX ON floor_rows USING gist (geom)")
+        conn.commit()
+        seconds = time.perf_counter() - t0
+        conn.execute("DROP TABLE floor_rows")
+        conn.commit()
+    return seconds
+
+
 def positions_bench(engine: Engine, root: Path, count: int) -> None:
     manifest = root / "positions.csv"
     t0 = time.perf_counter()
@@ -127,6 +165,7 @@ def positions_bench(engine: Engine, root: Path, count: int) -> None:
     written = time.perf_counter() - t0
     print(f"positions only: {count} rows of `synth positions` ({written:.0f} s to write)")
     copy_s = plain_copy(engine, manifest)
+    floor_s = catalogue_floor(engine, manifest)
     t0 = time.perf_counter()
     first = bulk.register_manifest(engine, manifest, "positions", max_pixels=1 << 27)
     load_s = time.perf_counter() - t0
@@ -138,6 +177,7 @@ def positions_bench(engine: Engine, root: Path, count: int) -> None:
     steps = ", ".join(f"{k} {v:.1f} s" for k, v in first.seconds.items())
     rows = [
         ("plain COPY into an index-free table", copy_s),
+        ("COPY into a catalogue row + its 2 indexes", floor_s),
         ("geolocate ingest --positions-only", load_s),
         ("  re-run (every row present)", rerun_s),
     ]
@@ -147,6 +187,10 @@ def positions_bench(engine: Engine, root: Path, count: int) -> None:
     print(
         f"  ratio ingest/COPY rows/s                 {copy_s / load_s:8.3f}  (target >= 0.5; "
         f">= 100000 rows/s)"
+    )
+    print(
+        f"  ratio floor/COPY rows/s                  {copy_s / floor_s:8.3f}  (the most any "
+        "load of these rows into indexed catalogue rows can reach)"
     )
     print(f"  steps: {steps}; indexes rebuilt: {first.rebuilt_indexes}")
     print(f"  load average after: {load_average()}")
