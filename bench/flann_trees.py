@@ -9,7 +9,8 @@ pixels, the collection defaults of `geolocate.features.sift`), searches the quer
 features at several `--checks`, and prints per forest: resident bytes per feature (a fresh
 process, `bench/resident.py`), nearest-neighbour recall@1 of its `query` photos' features
 against brute force, and query features searched per second (one thread). The baseline is
-the default, 4 trees at 128 checks, in the same run; the ratio columns are against it.
+the former default, 4 trees at 128 checks (now 2 at 192), in the same run; the ratio
+columns are against it.
 
 FLANN's randomized trees split down to single points: two 32-byte nodes per feature and
 tree, whatever the data. The trees are the memory; the budget (`checks`, leaves visited

@@ -169,7 +169,7 @@ def test_cells_built_and_searched_on_the_cluster(lund, scheduler: str) -> None: 
     refs = cell_refs(engine, sorted(after))
     site = make_site(data)
     with open_executor(scheduler, 1, site) as executor:
-        hits = search_cells(executor, site, refs, query["desc"], 4, 128)
+        hits = search_cells(executor, site, refs, query["desc"], 4)  # the indexes' budgets
     params = MatchParams()
     for ref in refs:
         index = LoadedIndex(data / str(ref.path), ref.manifest)  # type: ignore[arg-type]

@@ -137,6 +137,24 @@ def test_flann_builds_with_one_seed_find_the_same_neighbours(lund) -> None:  # t
     assert len(first_file) == len(again_file)
 
 
+def test_a_search_without_a_budget_gets_the_one_its_index_was_built_for(lund) -> None:  # type: ignore[no-untyped-def]
+    """Fewer trees need more leaves for the same recall: a query that names no --checks
+    searches each index at its own budget, so a collection on 4 trees keeps its answers."""
+    _db, queries, desc, table, tmp = lund
+    q = np.concatenate([f["desc"] for _, f in queries])
+    expected = {IndexParams(trees=4): 128, IndexParams(trees=2): 192, IvfParams(): 128}
+    for params, budget in expected.items():
+        folder, manifest = build(tmp, f"budget-{params.as_dict()}", desc, table, params)
+        index = LoadedIndex(folder, manifest)
+        try:
+            assert index.default_checks == budget, params
+            assert np.array_equal(
+                np.stack(index.search(q, 4)), np.stack(index.search(q, 4, budget))
+            )
+        finally:
+            index.close()
+
+
 def _old_layout_folder(folder: Path, desc: np.ndarray, table: np.ndarray) -> dict[str, object]:
     """An index folder exactly as the previous version wrote it (20-byte rows, layout 1)."""
     from geolocate.hashing import sha256_hex
@@ -204,7 +222,8 @@ def test_an_old_layout_index_is_refused_and_rebuilt(
     assert answer["results"]
     rebuilt = index_build.load(engine, tmp_path, cell_id)
     assert rebuilt.rows.stored.dtype == row_codec.STORED_ROW_DTYPE
-    assert index_build.plan(ws, index_build.IndexOptions(params=IndexParams())) == []
+    assert rebuilt.manifest.params["trees"] == 4  # the rebuild keeps what the index had
+    assert index_build.plan(ws, index_build.IndexOptions()) == []
 
 
 def test_backend_option_switches_and_keeps_a_collections_backend(

@@ -185,7 +185,7 @@ def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> No
     assert plot_captions[0].startswith("Recall within 80 m against k")
     # Parameters are rows of a table, nested settings flattened, no raw JSON.
     params = {r[0]: r[1] for r in page.rows if len(r) == 2}
-    assert params["match.checks"] == "128" and params["ks"] == "1, 5, 10, 20, 50"
+    assert params["match.k"] == "4" and params["ks"] == "1, 5, 10, 20, 50"
     assert not any(v.startswith(("{", "[")) for v in params.values())
 
     # The per-query table has every query; the failed one is among the worst, with its reason.

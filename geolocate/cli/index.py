@@ -17,7 +17,7 @@ from geolocate.distributed.executor import executor_for
 from geolocate.distributed.partitions import PartitionSpec
 from geolocate.errors import ConfigError
 from geolocate.index.build import IndexOptions, build_indexes, set_params
-from geolocate.index.flann import IndexParams
+from geolocate.index.flann import PARTITION_TREES, IndexParams
 from geolocate.index.folder import Params, params_for
 from geolocate.parallel import workers_or_all
 from geolocate.words import plural
@@ -48,7 +48,13 @@ def build(
         ),
     ] = None,
     trees: Annotated[
-        int | None, typer.Option("--trees", help="flann: randomized kd-trees per cell (4).", min=1)
+        int | None,
+        typer.Option(
+            "--trees",
+            help="flann: randomized kd-trees per cell (2; searched at 192 checks) or per "
+            "partition (4).",
+            min=1,
+        ),
     ] = None,
     nprobe: Annotated[
         int | None,
@@ -101,7 +107,7 @@ def build(
     n_workers = workers_or_all(workers)
     if placement != "cells":
         spec = PartitionSpec(
-            placement, leaves, cell_set, skip, split, seed, IndexParams(trees or 4)
+            placement, leaves, cell_set, skip, split, seed, IndexParams(trees or PARTITION_TREES)
         )
         build_partitions(settings, ws, spec, scheduler, n_workers, fresh, as_json, quiet)
         return

@@ -24,7 +24,16 @@ Collection = Annotated[
         show_default=False,
     ),
 ]
-Checks = Annotated[int, typer.Option("--checks", help="FLANN leaves visited per feature.", min=1)]
+Checks = Annotated[
+    int | None,
+    typer.Option(
+        "--checks",
+        help="Search budget per feature: FLANN leaves visited (default: the index's own, 128 "
+        "at 4 trees, 192 at 2); faiss: scales the lists probed.",
+        min=1,
+        show_default=False,
+    ),
+]
 MaxDist = Annotated[
     float,
     typer.Option("--max-dist", help="Squared L2 descriptor distance threshold.", min=1.0),

@@ -16,7 +16,7 @@ from typing import Any
 
 from sqlalchemy import Connection, text
 
-from geolocate.index.flann import IndexParams, Manifest
+from geolocate.index.flann import PARTITION_TREES, IndexParams, Manifest
 
 PLACEMENTS = ("cells", "ikdt", "dkdt")
 
@@ -31,7 +31,8 @@ class PartitionSpec:
     skip: int = 10  # dkdt: the top tree learns from one feature in every skip
     split: str = "median"  # dkdt: median | mean
     seed: int = 1  # dkdt: split dimension draws
-    index: IndexParams = field(default_factory=IndexParams)
+    # 4 trees, the kd-tree paper's forests: B = 128 (searchers.DEFAULT_BUDGET) is sized for them
+    index: IndexParams = field(default_factory=lambda: IndexParams(trees=PARTITION_TREES))
 
     @property
     def source(self) -> str:

@@ -31,6 +31,7 @@ from geolocate.distributed.site import Site
 from geolocate.distributed.tasks import SearchJob, search_index
 from geolocate.errors import NotReady
 from geolocate.index.flann import CorruptIndex
+from geolocate.index.folder import default_checks
 
 
 @dataclass(frozen=True)
@@ -107,19 +108,25 @@ def search_cells(
     refs: list[parts.IndexRef],
     desc: np.ndarray,
     k: int,
-    checks: int,
+    checks: int | None = None,
 ) -> dict[int, PartitionHits]:
     """The cells placement: each cell's k neighbours of every query feature, searched on
     the worker that owns the cell (rendezvous hashing), keyed by cell id (refs from
     :func:`cell_refs`). ``row_idx`` is the row within the cell's index: the ``db_key`` that
-    ``match.correspondences`` wants, as ``match_cell`` passes it."""
+    ``match.correspondences`` wants, as ``match_cell`` passes it. ``checks`` None: each
+    index's own budget (``folder.default_checks``), as ``match_cell`` searches."""
     every = np.arange(len(desc), dtype=np.int64)
-    budget = np.full(len(desc), checks, dtype=np.int32)
-    jobs = [SearchJob(ref, every, desc, budget) for ref in refs]
+    jobs = [SearchJob(ref, every, desc, _budget(ref, checks, len(desc))) for ref in refs]
     hits = executor.map(
         search_index, jobs, site, k, label=lambda j: j.ref.label, prefer=prefer_owner(executor)
     )
     return {hit.partition: hit for hit in hits}
+
+
+def _budget(ref: parts.IndexRef, checks: int | None, n: int) -> np.ndarray:
+    if checks is None:
+        checks = default_checks(ref.manifest) if ref.manifest is not None else 1
+    return np.full(n, checks, dtype=np.int32)
 
 
 def cell_refs(engine: Engine, cell_ids: list[int]) -> list[parts.IndexRef]:

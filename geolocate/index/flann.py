@@ -119,9 +119,20 @@ _BUILD_LOCK = threading.Lock()
 _KDTREE, _LOG_ERROR = 1, 2
 
 
+def default_checks(params: dict[str, Any]) -> int:
+    """The search budget of a forest built with ``params`` when the query names none: 128
+    at 4 trees, 32 more per tree fewer. Fewer trees need more leaves for the same recall (2
+    trees at 192 hold 4 trees' nearest-neighbour recall at 128; `bench/flann_trees.py`)."""
+    return 128 + 32 * max(0, 4 - int(params["trees"]))
+
+
+TREES = 2  # a cell's forest: 267 B per feature at 4 trees' recall (searched at 192 checks)
+PARTITION_TREES = 4  # IKdt/DKdt leaves keep the kd-tree paper's forests
+
+
 @dataclass(frozen=True)
 class IndexParams:
-    trees: int = 4
+    trees: int = TREES
     # FLANN picks split dimensions at random: the seed makes the trees, and so the neighbours
     # found, the same in every build of the same descriptors. Not the bytes of flann.idx:
     # FLANN saves its tree nodes with their in-memory child pointers.

@@ -85,6 +85,13 @@ def backend_module(name: str) -> ModuleType:
     return importlib.import_module(BACKENDS[name])
 
 
+def default_checks(manifest: Manifest) -> int:
+    """The search budget of an index when the query names none. FLANN: 128 at 4 trees, more
+    for fewer trees (flann.default_checks); faiss: 128, its own nprobe."""
+    budget: int = backend_module(manifest.backend).default_checks(manifest.params)
+    return budget
+
+
 def params_from_dict(params: dict[str, Any]) -> Params:
     """The parameters an index was built with, as its backend's class (as_dict's inverse)."""
     if params.get("algorithm") == "ivf-sq8":
@@ -216,13 +223,21 @@ class LoadedIndex:
     def __reduce__(self) -> tuple[object, ...]:
         raise refuse_pickle(f"the loaded index of {self.folder}")
 
-    def search(self, queries: np.ndarray, k: int, checks: int) -> tuple[np.ndarray, np.ndarray]:
+    def search(
+        self, queries: np.ndarray, k: int, checks: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """k approximate nearest neighbours: row indices and *squared* L2 distances.
 
         ``checks`` is the search budget: FLANN's leaves visited; for faiss IVF it scales
-        the lists probed (the index's nprobe at the default 128 checks).
+        the lists probed (the index's nprobe at 128 checks). None: the index's own
+        (:attr:`default_checks`), which follows how it was built.
         """
-        return self._searcher.search(queries, min(k, len(self)), checks)
+        budget = self.default_checks if checks is None else checks
+        return self._searcher.search(queries, min(k, len(self)), budget)
+
+    @property
+    def default_checks(self) -> int:
+        return default_checks(self.manifest)
 
     def close(self) -> None:
         self._searcher.close()

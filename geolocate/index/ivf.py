@@ -25,7 +25,7 @@ from geolocate.index.folder import LAYOUT, CorruptIndex, Manifest
 
 BACKEND = "faiss-ivfsq8"
 FILES = ("ivf.faiss",)
-DEFAULT_CHECKS = 128  # MatchParams.checks: the budget at which nprobe applies as given
+DEFAULT_CHECKS = 128  # the budget at which nprobe applies as given
 TRAIN_POINTS_PER_LIST = 64  # k-means sample: enough for coarse lists, cheap to build
 THREADS = 1  # parallelism comes from processes (index build --workers, query pools)
 
@@ -60,6 +60,11 @@ class IvfParams:
     def nlist(self, n: int) -> int:
         # faiss's k-means wants >= 39 points per list: small cells get fewer lists.
         return max(1, min(n // 39, round(self.lists_per_sqrt_n * math.sqrt(n))))
+
+
+def default_checks(params: dict[str, Any]) -> int:
+    """The budget of a search that names none: the index's own nprobe."""
+    return DEFAULT_CHECKS
 
 
 def versions() -> dict[str, str]:

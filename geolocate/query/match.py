@@ -33,7 +33,9 @@ DEFAULT_MAX_DIST_SQ = 70_000.0
 @dataclass(frozen=True)
 class MatchParams:
     k: int = 4  # neighbours per query feature (the paper's N)
-    checks: int = 128  # FLANN leaves visited per query feature: the backtracking budget
+    # FLANN leaves visited per query feature, the backtracking budget; None: each index's
+    # own (128 at 4 trees, 192 at 2: LoadedIndex.default_checks)
+    checks: int | None = None
     max_dist_sq: float = DEFAULT_MAX_DIST_SQ
     max_rotation: float = 0.2  # radians
     verify_top: int = 20  # best-voted images per cell that get RANSAC

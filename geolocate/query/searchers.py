@@ -255,6 +255,7 @@ class Partitioned:
 
 PLACEMENTS = ("cells", "ikdt", "dkdt")
 DEFAULT_ST = 12.8  # descriptor units (0-255): the paper's 0.025 on unit-norm SIFT, times 512
+DEFAULT_BUDGET = 128  # B when neither --budget nor --checks names one: partitions have 4 trees
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,7 @@ def open_searcher(
             step="index build",
             collection=ws.collection,
         )
-    budget = options.budget if options.budget is not None else params.checks
+    budget = options.budget if options.budget is not None else params.checks or DEFAULT_BUDGET
     return Partitioned(
         executor, site, open_set(ws.engine, ws.data_dir, row.id), params, budget, options.st
     )
