@@ -11,7 +11,7 @@ import numpy as np
 import pyflann
 import pytest
 from flow import cli, metres, prepared
-from photos import shared_data
+from photos import manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
@@ -247,10 +247,24 @@ def test_backend_option_switches_and_keeps_a_collections_backend(
     )
     assert mixed.exit_code == 2 and "--trees is for --backend flann" in mixed.output
 
+    two = tmp_path / "two-queries"  # a stored run is reused only on the indexes it was made on
+    two.mkdir()
+    for row in [r for r in manifest("lund").values() if r["role"] == "query"][:2]:
+        shutil.copy(shared_data() / "lund" / row["path"], two)
+
+    def evaluated() -> dict[str, object]:
+        done = cli(db_url, tmp_path, "evaluate", "-c", "lund", "--queries", str(two), "--json")
+        assert done.exit_code == 0, done.output
+        return json.loads(done.stdout)  # type: ignore[no-any-return]
+
+    on_flann = evaluated()
+    assert evaluated()["run"] == on_flann["run"]  # the same indexes: reused
+
     switched = cli(
         db_url, tmp_path, "index", "build", "-c", "lund", "--backend", "faiss-ivfsq8", "--json"
     )
     assert switched.exit_code == 0, switched.output
+    assert evaluated()["run"] != on_flann["run"]  # other indexes: evaluated again
     results = json.loads(switched.stdout)
     assert results and all(r["reason"].startswith("backend changed") for r in results)
     with engine.connect() as conn:

@@ -18,6 +18,7 @@ from geolocate.evaluate.forecast_plots import write_forecast_plots
 from geolocate.evaluate.runner import EvalOptions, Evaluation, evaluate
 from geolocate.evaluate.truth import QueryCase, load_queries
 from geolocate.hashing import sha256_hex
+from geolocate.index import build as index_build
 from geolocate.progress import Progress, note, silent
 from geolocate.words import plural
 from geolocate.workspace import Workspace
@@ -81,6 +82,9 @@ def run_evaluation(
             None if search.placement != "cells" else cellsets.get(conn, col, options.cell_set_id).id
         )
         calibration = calibrations.latest(conn, col.id) if options.query.calibrated else None
+        # The indexes' backend and trees decide the answers (and, with no --checks, the
+        # budget): a rebuild with others must not reuse a stored run.
+        built = None if set_id is None else index_build.set_params(conn, set_id)
     params = {
         "queries": source,
         "queries_sha256": _digest(source),
@@ -90,6 +94,7 @@ def run_evaluation(
         "seed": options.seed,
         "ablate": options.ablate,
         "cell_set_id": set_id,
+        "index": None if built is None else built.as_dict(),
         # The collection's upright setting when the options leave it to the collection: a
         # changed setting must not reuse a stored run.
         "match": {**asdict(options.query.match), "upright": _upright(options, col)},
