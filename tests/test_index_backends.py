@@ -16,6 +16,8 @@ from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
 from geolocate.catalogue import cellsets
+from geolocate.evaluate.job import EvaluationJob, run_evaluation
+from geolocate.evaluate.runner import EvalOptions
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
 from geolocate.index import build as index_build
@@ -252,19 +254,19 @@ def test_backend_option_switches_and_keeps_a_collections_backend(
     for row in [r for r in manifest("lund").values() if r["role"] == "query"][:2]:
         shutil.copy(shared_data() / "lund" / row["path"], two)
 
-    def evaluated() -> dict[str, object]:
-        done = cli(db_url, tmp_path, "evaluate", "-c", "lund", "--queries", str(two), "--json")
-        assert done.exit_code == 0, done.output
-        return json.loads(done.stdout)  # type: ignore[no-any-return]
+    def evaluated() -> EvaluationJob:  # as the demo evaluates: a stored run may answer
+        return run_evaluation(Workspace(engine, tmp_path, "lund"), two, EvalOptions())
 
     on_flann = evaluated()
-    assert evaluated()["run"] == on_flann["run"]  # the same indexes: reused
+    again = evaluated()
+    assert again.reused and again.run_id == on_flann.run_id  # the same indexes
 
     switched = cli(
         db_url, tmp_path, "index", "build", "-c", "lund", "--backend", "faiss-ivfsq8", "--json"
     )
     assert switched.exit_code == 0, switched.output
-    assert evaluated()["run"] != on_flann["run"]  # other indexes: evaluated again
+    on_faiss = evaluated()
+    assert not on_faiss.reused and on_faiss.run_id != on_flann.run_id  # other indexes
     results = json.loads(switched.stdout)
     assert results and all(r["reason"].startswith("backend changed") for r in results)
     with engine.connect() as conn:
