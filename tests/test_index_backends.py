@@ -16,6 +16,7 @@ from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
 from geolocate.catalogue import cellsets
+from geolocate.evaluate import runs
 from geolocate.evaluate.job import EvaluationJob, run_evaluation
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.features.image import load_gray
@@ -229,8 +230,10 @@ def test_an_old_layout_index_is_refused_and_rebuilt(
 
 
 def test_backend_option_switches_and_keeps_a_collections_backend(
-    engine: Engine, db_url: URL, tmp_path: Path
+    engine: Engine, db_url: URL, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # Stored runs are reused only from clean code: as if this checkout had no edits.
+    monkeypatch.setattr(runs, "code_version", lambda: "0.test")
     prepared(engine, db_url, tmp_path, "lund", n_max=6)
     bad = cli(db_url, tmp_path, "index", "build", "-c", "lund", "--backend", "nosuch")
     assert bad.exit_code == 2
