@@ -111,11 +111,14 @@ class LocalCells:
             found = search_cell(item[1], query, self.params, exclude)
             return found, time.thread_time() - started
 
-        done = fan(search, indexes)
-        cpu = sum(c for _, c in done)
+        # Largest cells first: the threads then finish together instead of one of them
+        # starting the largest cell last (a no-prior query's cells range 10x in size).
+        largest_first = sorted(indexes, key=lambda item: -len(item[1]))
+        done = dict(zip([c for c, _ in largest_first], fan(search, largest_first), strict=True))
+        cpu = sum(c for _, c in done.values())
         n = len(query) * len(cells)
         traffic = Traffic(n, 0, len(cells), cpu, float(len(cells)), load_s)
-        return dict(zip(cells, [v for v, _ in done], strict=True)), traffic
+        return {c: done[c][0] for c in cells}, traffic
 
     def retries(self) -> list[str]:
         return []
