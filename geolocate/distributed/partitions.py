@@ -31,7 +31,7 @@ class PartitionSpec:
     skip: int = 10  # dkdt: the top tree learns from one feature in every skip
     split: str = "median"  # dkdt: median | mean
     seed: int = 1  # dkdt: split dimension draws
-    # 4 trees, the kd-tree paper's forests: B = 128 (searchers.DEFAULT_BUDGET) is sized for them
+    # 4 trees, the kd-tree paper's forests (searched at B = 128 unless --budget says)
     index: IndexParams = field(default_factory=lambda: IndexParams(trees=PARTITION_TREES))
 
     @property

@@ -35,6 +35,7 @@ from geolocate.distributed.site import Site, make_site
 from geolocate.distributed.tasks import resident_index
 from geolocate.errors import InvalidOption, NotReady
 from geolocate.index import build as index_build
+from geolocate.index import flann
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
@@ -258,7 +259,6 @@ class Partitioned:
 
 PLACEMENTS = ("cells", "ikdt", "dkdt")
 DEFAULT_ST = 12.8  # descriptor units (0-255): the paper's 0.025 on unit-norm SIFT, times 512
-DEFAULT_BUDGET = 128  # B when neither --budget nor --checks names one: partitions have 4 trees
 
 
 @dataclass(frozen=True)
@@ -319,7 +319,12 @@ def open_searcher(
             step="index build",
             collection=ws.collection,
         )
-    budget = options.budget if options.budget is not None else params.checks or DEFAULT_BUDGET
+    # B: --budget, else --checks, else what the set's forests are searched at (128 at 4 trees)
+    budget = next(
+        b
+        for b in (options.budget, params.checks, flann.default_checks(row.params))
+        if b is not None
+    )
     return Partitioned(
         executor, site, open_set(ws.engine, ws.data_dir, row.id), params, budget, options.st
     )
