@@ -103,24 +103,38 @@ def load_average() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def plain_copy(engine: Engine, manifest: Path) -> float:
-    """Seconds to COPY the file into a table without indexes: the floor of any load."""
+def timed_copy(
+    engine: Engine, manifest: Path, table: str, create: str, copy: str, after: tuple[str, ...] = ()
+) -> float:
+    """Seconds to COPY the file into a fresh ``table`` and run ``after`` (its indexes), in
+    one transaction; the table is dropped again."""
     url = engine.url.set(drivername="postgresql").render_as_string(hide_password=False)
     with psycopg.connect(url) as conn:
-        conn.execute("CREATE TABLE plain_copy (path text, lat float8, lon float8, heading float8)")
+        conn.execute(create)
+        conn.commit()
         t0 = time.perf_counter()
-        with (
-            open(manifest, "rb") as handle,
-            conn.cursor() as cur,
-            cur.copy("COPY plain_copy FROM STDIN (FORMAT csv, HEADER)") as copy,
-        ):
+        with open(manifest, "rb") as handle, conn.cursor() as cur, cur.copy(copy) as stream:
             while block := handle.read(bulk.CHUNK_BYTES):
-                copy.write(block)
+                stream.write(block)
+        conn.execute(f"SET maintenance_work_mem = '{bulk.SESSION['maintenance_work_mem']}'")
+        for statement in after:
+            conn.execute(statement)
         conn.commit()
         seconds = time.perf_counter() - t0
-        conn.execute("DROP TABLE plain_copy")
+        conn.execute(f"DROP TABLE {table}")
         conn.commit()
     return seconds
+
+
+def plain_copy(engine: Engine, manifest: Path) -> float:
+    """Seconds to COPY the file into a table without indexes: the floor of any load."""
+    return timed_copy(
+        engine,
+        manifest,
+        "plain_copy",
+        "CREATE TABLE plain_copy (path text, lat float8, lon float8, heading float8)",
+        "COPY plain_copy FROM STDIN (FORMAT csv, HEADER)",
+    )
 
 
 def catalogue_floor(engine: Engine, manifest: Path) -> float:
@@ -128,34 +142,21 @@ def catalogue_floor(engine: Engine, manifest: Path) -> float:
     two points PostgreSQL generates (WGS84 and projected), then the unique path btree and the
     GiST images has. No checks, no deduplication, no collection: what any load that stores
     these rows must at least pay, whatever its method."""
-    url = engine.url.set(drivername="postgresql").render_as_string(hide_password=False)
-    with psycopg.connect(url) as conn:
-        conn.execute(
-            "CREATE TABLE floor_rows (path text, lat float8, lon float8, heading float8, "
-            "geom_wgs84 geometry(Point, 4326) GENERATED ALWAYS AS "
-            "(ST_SetSRID(ST_MakePoint(lon, lat), 4326)) STORED, "
-            "geom geometry(Point) GENERATED ALWAYS AS "
-            "(ST_Transform(ST_SetSRID(ST_MakePoint(lon, lat), 4326), 32633)) STORED)"
-        )
-        conn.commit()
-        t0 = time.perf_counter()
-        with (
-            open(manifest, "rb") as handle,
-            conn.cursor() as cur,
-            cur.copy(
-                "COPY floor_rows (path, lat, lon, heading) FROM STDIN (FORMAT csv, HEADER)"
-            ) as copy,
-        ):
-            while block := handle.read(bulk.CHUNK_BYTES):
-                copy.write(block)
-        conn.execute(f"SET maintenance_work_mem = '{bulk.SESSION['maintenance_work_mem']}'")
-        conn.execute("CREATE UNIQUE INDEX ON floor_rows (path)")
-        conn.execute("CREATE INDEX ON floor_rows USING gist (geom)")
-        conn.commit()
-        seconds = time.perf_counter() - t0
-        conn.execute("DROP TABLE floor_rows")
-        conn.commit()
-    return seconds
+    return timed_copy(
+        engine,
+        manifest,
+        "floor_rows",
+        "CREATE TABLE floor_rows (path text, lat float8, lon float8, heading float8, "
+        "geom_wgs84 geometry(Point, 4326) GENERATED ALWAYS AS "
+        "(ST_SetSRID(ST_MakePoint(lon, lat), 4326)) STORED, "
+        "geom geometry(Point) GENERATED ALWAYS AS "
+        "(ST_Transform(ST_SetSRID(ST_MakePoint(lon, lat), 4326), 32633)) STORED)",
+        "COPY floor_rows (path, lat, lon, heading) FROM STDIN (FORMAT csv, HEADER)",
+        (
+            "CREATE UNIQUE INDEX ON floor_rows (path)",
+            "CREATE INDEX ON floor_rows USING gist (geom)",
+        ),
+    )
 
 
 def positions_bench(engine: Engine, root: Path, count: int) -> None:
