@@ -11,7 +11,8 @@ import numpy as np
 import pyflann
 import pytest
 from flow import cli, metres, prepared
-from photos import manifest, shared_data
+from photos import manifest as set_manifest
+from photos import shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
@@ -254,7 +255,7 @@ def test_backend_option_switches_and_keeps_a_collections_backend(
 
     two = tmp_path / "two-queries"  # a stored run is reused only on the indexes it was made on
     two.mkdir()
-    for row in [r for r in manifest("lund").values() if r["role"] == "query"][:2]:
+    for row in [r for r in set_manifest("lund").values() if r["role"] == "query"][:2]:
         shutil.copy(shared_data() / "lund" / row["path"], two)
 
     def evaluated() -> EvaluationJob:  # as the demo evaluates: a stored run may answer
