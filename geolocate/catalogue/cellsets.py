@@ -5,11 +5,12 @@ db/200_cells.sql); ``baseline`` sets (evaluation only) are reached by id. Cells 
 immutable and shared between versions, and an index belongs to its cell.
 """
 
+import json
 from dataclasses import dataclass
 from typing import Any
 
 from geolocate.catalogue.collections import Collection
-from geolocate.catalogue.sql import DB, one, rows
+from geolocate.catalogue.sql import DB, one, rows, scalar
 from geolocate.errors import CellSetMissing, ConfigError
 
 _COLUMNS = "id, version, scheme, params, purpose, n_cells, n_images"
@@ -130,6 +131,16 @@ def members(conn: DB, cell_id: int) -> list[int]:
     return sorted(row.image_ids or []) if row else []
 
 
+def member_lists(conn: DB, cell_ids: list[int]) -> dict[int, list[int]]:
+    """cell id -> its image ids, for each of ``cell_ids`` (one query)."""
+    found = rows(
+        conn,
+        "SELECT cell_id, image_ids FROM cell_member_lists WHERE cell_id = ANY(%(ids)s)",
+        {"ids": cell_ids},
+    )
+    return {int(r.cell_id): list(r.image_ids or []) for r in found}
+
+
 def nearest(
     conn: DB, set_id: int, prior_geojson: str, within_m: float = 0.0
 ) -> tuple[int, float] | None:
@@ -145,3 +156,14 @@ def nearest(
         {"g": prior_geojson, "r": within_m, "s": set_id},
     )
     return None if row is None else (int(row.id), float(row.gap))
+
+
+def find_baseline(conn: DB, collection_id: int, key: dict[str, Any]) -> int | None:
+    """The newest baseline set built for ``key`` (scheme, images, matched-to set), if any."""
+    found = scalar(
+        conn,
+        "SELECT id FROM cell_sets WHERE collection_id = %(c)s AND purpose = 'baseline' "
+        "AND params->'baseline' = %(k)s::jsonb ORDER BY version DESC LIMIT 1",
+        {"c": collection_id, "k": json.dumps(key, sort_keys=True)},
+    )
+    return None if found is None else int(found)
