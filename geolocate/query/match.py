@@ -17,7 +17,7 @@ FLANN index (:func:`match_cell`), or the merged neighbours of several kd-tree pa
     neighbours (rows, distances) → :func:`correspondences` → :func:`candidates` → :func:`verify`
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -43,10 +43,6 @@ class MatchParams:
     ransac_px: float = 1.5
     ransac_confidence: float = 0.999
     ransac_iterations: int = 2000
-    # Search a cover of the cells with every feature, the other cells only with those that
-    # found a near neighbour in the cover (geolocate.query.screen); False: every feature in
-    # every cell, as the paper.
-    screen: bool = True
     # With a coarse index (geolocate.index.coarse) and at least its MIN_CELLS cells to
     # search: search only the cells holding its best ``preselect`` images; 0: every cell.
     preselect: int = 10
@@ -190,9 +186,6 @@ class CellVotes:
     corr: Correspondences
     candidates: list[tuple[int, int]]  # (image id, votes), most votes first
     stats: CellStats
-    # query features with a neighbour under the distance threshold (the feature screen's
-    # test, geolocate.query.screen), ascending
-    near: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def search_cell(
@@ -225,8 +218,7 @@ def search_cell(
         ok &= np.cumsum(ok, axis=1) <= params.k
         keys = np.where(ok, keys, -1)
     corr, stats = correspondences(query, index.rows[np.maximum(nn, 0)], keys, dist, params)
-    near = np.flatnonzero(((dist <= params.max_dist_sq) & (keys >= 0)).any(axis=1))
-    return CellVotes(corr, candidates(corr, params), stats, near)
+    return CellVotes(corr, candidates(corr, params), stats)
 
 
 def match_cell(

@@ -28,7 +28,6 @@ from typing import Any, Protocol
 import numpy as np
 from sqlalchemy import Engine
 
-from geolocate.catalogue import cellsets
 from geolocate.distributed import partitions as parts
 from geolocate.distributed.executor import Executor, open_executor
 from geolocate.distributed.roots import OpenSet, cell_refs, open_set, prefer_owner, search_visits
@@ -40,7 +39,6 @@ from geolocate.index import flann
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
-from geolocate.query import screen
 from geolocate.query.match import CellVotes, MatchParams, candidates, correspondences, search_cell
 from geolocate.workspace import Workspace
 
@@ -118,32 +116,22 @@ class LocalCells:
         exclude: frozenset[int] = frozenset(),
     ) -> tuple[dict[int, CellVotes], Traffic]:
         t = time.perf_counter()
-        indexes = {cell_id: self._index(cell_id, notes) for cell_id in cells}
+        indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
         load_s = time.perf_counter() - t
-        cpu: list[float] = []
 
-        def search(item: tuple[int, np.ndarray | None]) -> CellVotes:
-            cell_id, kept = item
+        def search(item: tuple[int, LoadedIndex]) -> tuple[CellVotes, float]:
             started = time.thread_time()  # of the thread that searches: fan may use several
-            q = query if kept is None else query[kept]
-            found = search_cell(indexes[cell_id], q, self.params, exclude)
-            cpu.append(time.thread_time() - started)  # list.append is atomic under the GIL
-            return found if kept is None else screen.widen(found, kept)
+            found = search_cell(item[1], query, self.params, exclude)
+            return found, time.thread_time() - started
 
-        def search_some(some: list[int], kept: np.ndarray | None) -> dict[int, CellVotes]:
-            # Largest cells first: the threads then finish together instead of one of them
-            # starting the largest cell last (a no-prior query's cells range 10x in size).
-            order = sorted(some, key=lambda c: -len(indexes[c]))
-            return dict(zip(order, fan(search, [(c, kept) for c in order]), strict=True))
-
-        def members(some: list[int]) -> dict[int, list[int]]:
-            # of the cells with features, as the cluster's searcher sees them
-            with self.engine.connect() as conn:
-                return cellsets.member_lists(conn, [c for c in some if len(indexes[c])])
-
-        done, copies = screen.search_screened(cells, len(query), self.params, members, search_some)
-        traffic = Traffic(copies, 0, len(cells), sum(cpu), copies / max(1, len(query)), load_s)
-        return {c: done[c] for c in cells}, traffic
+        # Largest cells first: the threads then finish together instead of one of them
+        # starting the largest cell last (a no-prior query's cells range 10x in size).
+        largest_first = sorted(indexes, key=lambda item: -len(item[1]))
+        done = dict(zip([c for c, _ in largest_first], fan(search, largest_first), strict=True))
+        cpu = sum(c for _, c in done.values())
+        n = len(query) * len(cells)
+        traffic = Traffic(n, 0, len(cells), cpu, float(len(cells)), load_s)
+        return {c: done[c][0] for c in cells}, traffic
 
     def retries(self) -> list[str]:
         return []
@@ -211,33 +199,23 @@ class ClusterCells:
         exclude: frozenset[int] = frozenset(),
     ) -> tuple[dict[int, CellVotes], Traffic]:
         _local_only(exclude)
-        refs = {r.owner_id: r for r in cell_refs(self.engine, cells) if r.n_features > 0}
-        cpu: list[float] = []
-
-        def search_some(some: list[int], kept: np.ndarray | None) -> dict[int, CellVotes]:
-            q = query if kept is None else query[kept]
-            jobs = [CellJob(refs[c], q) for c in some if c in refs]
-            done = self.executor.map(
-                vote_cell,
-                jobs,
-                self.site,
-                self.params,
-                label=lambda j: j.ref.label,
-                prefer=prefer_owner(self.executor),
-            )
-            found: dict[int, CellVotes] = {}
-            for cell_id, cell_votes, cpu_s in done:
-                found[cell_id] = cell_votes if kept is None else screen.widen(cell_votes, kept)
-                cpu.append(cpu_s)
-            return found
-
-        with self.engine.connect() as conn:
-            members = cellsets.member_lists(conn, list(refs))
-        found, copies = screen.search_screened(
-            list(refs), len(query), self.params, lambda _: members, search_some
+        refs = [r for r in cell_refs(self.engine, cells) if r.n_features > 0]
+        jobs = [CellJob(ref, query) for ref in refs]
+        done = self.executor.map(
+            vote_cell,
+            jobs,
+            self.site,
+            self.params,
+            label=lambda j: j.ref.label,
+            prefer=prefer_owner(self.executor),
         )
-        shipped = copies * int(query.dtype.itemsize)
-        traffic = Traffic(copies, shipped, len(refs), sum(cpu), copies / max(1, len(query)))
+        found: dict[int, CellVotes] = {}
+        cpu = 0.0
+        for cell_id, cell_votes, cpu_s in done:
+            found[cell_id] = cell_votes
+            cpu += cpu_s
+        shipped = len(jobs) * int(query.nbytes)
+        traffic = Traffic(len(query) * len(jobs), shipped, len(jobs), cpu, float(len(jobs)))
         return {c: found[c] for c in cells if c in found}, traffic
 
     def retries(self) -> list[str]:
