@@ -19,6 +19,7 @@ from geolocate.database import open_catalogue
 from geolocate.errors import RejectedItem
 from geolocate.evaluate.metrics import metres
 from geolocate.evaluate.truth import QueryCase
+from geolocate.query.match import MatchParams
 from geolocate.query.pipeline import Localizer, QueryOptions, QueryResult
 from geolocate.query.searchers import SearchOptions
 from geolocate.workspace import Workspace
@@ -67,7 +68,9 @@ def _one_root(
     settings = Settings(data_dir=data_dir)
     ws = Workspace(open_catalogue(settings), data_dir, collection)
     out = []
-    with Localizer(ws, QueryOptions(search=search, threads=1)) as localizer:
+    # cells: every cell, as the kd-tree paper's baseline (no coarse index first)
+    every_cell = MatchParams(preselect=0)
+    with Localizer(ws, QueryOptions(search=search, threads=1, match=every_cell)) as localizer:
         if barrier is not None:
             barrier.wait()
         began = time.time()

@@ -1,17 +1,21 @@
-"""Query latency per stage: pooled verification (today) against per-cell verification (before).
+"""Query latency per stage: today's query against the paper's order (before) in one run.
 
     .venv/bin/python bench/latency.py                     # the demo city: 2,000 images, 50 queries
     .venv/bin/python bench/latency.py --images 240 --queries 16 --seed 11   # the small demo city
 
-Both arms query the same catalogue, cells and indexes in one process, in turn per query
+All arms query the same catalogue, cells and indexes in one process, in turn per query
 (so load drifts hit both alike), each index warm in the cache:
 
 * **before**: the paper's order as the tool did it — every cell verifies its 20 best-voted
   images with F-RANSAC, then pooling; one thread.
-* **after**: candidates pooled across cells first, each image verified once with its best
-  cell's correspondences, best-voted first with early stopping; kNN and RANSAC on threads.
+* **all-cells**: every cell the prior selects is searched; candidates pooled across cells
+  first, each image verified once with its best cell's correspondences, best-voted first
+  with early stopping; kNN and RANSAC on threads.
+* **after**: today's query: as all-cells, but where the prior leaves 8 cells or more the
+  coarse index is searched first and only the cells holding its 10 best images are
+  (:mod:`geolocate.index.coarse`).
 
-It prints p50/p95 per stage for both arms, without a prior and with a simulated GPS prior
+It prints p50/p95 per stage for each arm, without a prior and with a simulated GPS prior
 (a circle of ``--prior-m`` around a point drawn within it), the ratio, and whether the
 answers agree: identical ranked top 5, and recall within 80 m @1/@5 of each arm. The city
 is rendered and ingested once into ``--data-dir`` and reused (the stages reuse what is done).
@@ -88,8 +92,10 @@ def main() -> None:
         return
     cases, _ = load_queries(world / "manifest.csv")
     base = QueryOptions(memory_budget=args.memory_budget_mb << 20)
+    every_cell = replace(base.match, preselect=0)
     arms = {
-        "before": replace(base, verify="per-cell", threads=1),
+        "before": replace(base, verify="per-cell", threads=1, match=every_cell),
+        "all-cells": replace(base, verify="pooled", threads=0, match=every_cell),
         "after": replace(base, verify="pooled", threads=0),
     }
     localizers = {name: Localizer(ws, options) for name, options in arms.items()}
@@ -99,7 +105,9 @@ def main() -> None:
     for prior_m in (None, args.prior_m):
         label = "no prior" if prior_m is None else f"prior {prior_m:g} m"
         times: dict[str, dict[str, list[float]]] = {name: {} for name in arms}
-        same, n = 0, 0
+        pairs = [("before", "after"), ("all-cells", "after"), ("before", "all-cells")]
+        same = {f"{x} vs {y}": 0 for x, y in pairs}
+        n = 0
         right: dict[str, list[tuple[bool, bool]]] = {name: [] for name in arms}
         for i, case in enumerate(cases):
             prior = None if prior_m is None else simulated_prior(case, prior_m, 0, i)
@@ -119,23 +127,27 @@ def main() -> None:
             if len(results) < len(arms):
                 continue
             n += 1
-            same += top5(results["before"]) == top5(results["after"])
+            for x, y in pairs:
+                same[f"{x} vs {y}"] += top5(results[x]) == top5(results[y])
             for name, res in results.items():
                 d = [metres(r.place.lat, r.place.lon, case.lat, case.lon) for r in res.ranked]
                 right[name].append((any(x <= 80 for x in d[:1]), any(x <= 80 for x in d[:5])))
         print(f"\n## {label} ({n} queries with features)\n")
-        print("| stage | before p50 | before p95 | after p50 | after p95 | p50 ratio |")
-        print("|---|---|---|---|---|---|")
-        for stage in dict.fromkeys([*times["before"], *times["after"]]):
-            b = times["before"].get(stage, [0.0])
-            a = times["after"].get(stage, [0.0])
-            pb, pa = statistics.median(b), statistics.median(a)
-            ratio = f"{pa / pb:.2f}" if pb > 0 else "-"
-            print(
-                f"| {stage} | {pb * 1e3:.0f} ms | {np.percentile(b, 95) * 1e3:.0f} ms | "
-                f"{pa * 1e3:.0f} ms | {np.percentile(a, 95) * 1e3:.0f} ms | {ratio} |"
-            )
-        print(f"\nidentical ranked top 5 (image and inliers): {same}/{n}")
+        names = list(arms)
+        print(
+            "| stage | " + " | ".join(f"{m} p50 | {m} p95" for m in names) + " | after/before p50 |"
+        )
+        print("|---|" + "---|---|" * len(names) + "---|")
+        for stage in dict.fromkeys(k for m in names for k in times[m]):
+            cols, p50 = [], {}
+            for m in names:
+                v = times[m].get(stage, [0.0])
+                p50[m] = statistics.median(v)
+                cols.append(f"{p50[m] * 1e3:.0f} ms | {np.percentile(v, 95) * 1e3:.0f} ms")
+            ratio = f"{p50['after'] / p50['before']:.2f}" if p50["before"] > 0 else "-"
+            print(f"| {stage} | " + " | ".join(cols) + f" | {ratio} |")
+        for pair, count in same.items():
+            print(f"\nidentical ranked top 5 (image and inliers), {pair}: {count}/{n}")
         for name in arms:
             at1 = sum(r[0] for r in right[name]) / max(n, 1)
             at5 = sum(r[1] for r in right[name]) / max(n, 1)

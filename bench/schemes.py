@@ -44,6 +44,7 @@ from geolocate.evaluate.baselines import prepare_sets
 from geolocate.evaluate.job import run_evaluation
 from geolocate.evaluate.runner import EvalOptions
 from geolocate.evaluate.truth import load_queries
+from geolocate.query.match import MatchParams
 from geolocate.query.pipeline import QueryOptions
 from geolocate.workspace import Workspace
 
@@ -86,9 +87,12 @@ def evaluate_all(
             seed=args.seed,
             workers=args.workers,
             cell_set_id=spec.set_id,
-            # every query without a prior visits every cell: the whole set must stay loaded,
-            # or the LRU cache reloads it for each query
-            query=QueryOptions(memory_budget=args.memory_budget_mb << 20),
+            # every query without a prior visits every cell (the paper's search, no coarse
+            # index, so the schemes differ only by their cells): the whole set must stay
+            # loaded, or the LRU cache reloads it for each query
+            query=QueryOptions(
+                memory_budget=args.memory_budget_mb << 20, match=MatchParams(preselect=0)
+            ),
         )
         job = run_evaluation(
             ws,

@@ -11,8 +11,8 @@ import time
 from pathlib import Path
 
 from geolocate.catalogue import collections
+from geolocate.catalogue.cellsets import find_baseline
 from geolocate.cells import DynamicOptions, build_dynamic
-from geolocate.evaluate.baselines import find_baseline
 from geolocate.evaluate.fixed_match import load_positions
 from geolocate.index.build import IndexOptions
 from geolocate.index.build import build_indexes as index_stage

@@ -212,14 +212,16 @@ def test_pooled_verification_stops_early_without_changing_the_answer(
 ) -> None:
     """Each image is verified once, best-voted first; stopping early changes neither the
     ranked top nor the confidence, and the answers agree with the paper's per-cell order."""
+    from geolocate.query.match import MatchParams
     from geolocate.query.pipeline import Localizer, QueryOptions
 
     prepared(engine, db_url, tmp_path, "lund", n_max=4)
     ws = Workspace(engine, tmp_path, "lund")
+    every_cell = MatchParams(preselect=0)  # verification alone: the same cells in each arm
     arms = {
-        "early stop": QueryOptions(top=3),
-        "exhaustive": QueryOptions(top=3, exhaustive=True),
-        "per cell": QueryOptions(top=3, verify="per-cell"),
+        "early stop": QueryOptions(top=3, match=every_cell),
+        "exhaustive": QueryOptions(top=3, exhaustive=True, match=every_cell),
+        "per cell": QueryOptions(top=3, verify="per-cell", match=every_cell),
     }
     localizers = {name: Localizer(ws, options) for name, options in arms.items()}
     verified = {name: 0 for name in arms}
@@ -246,3 +248,49 @@ def test_pooled_verification_stops_early_without_changing_the_answer(
     # small demo city in test_demo.py sees early stops)
     assert verified["early stop"] <= verified["exhaustive"] <= offered - overlap
     assert verified["exhaustive"] < verified["per cell"] == offered
+
+
+def test_coarse_index_is_built_searched_first_and_rebuilt_for_new_cells(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """`index build` builds the coarse index beside the cells; a query without a prior
+    then searches only the cells of its best images, with the answer of every cell. Without
+    one (an older build, or baseline sets pruned) the query says so and searches every
+    cell, until `index build` builds it again."""
+    prepared(engine, db_url, tmp_path, "lund", n_max=1)
+    with engine.connect() as conn:
+        n_cells = conn.execute(
+            text("SELECT n_cells FROM cell_sets WHERE id = current_cell_set(1)")
+        ).scalar_one()
+        coarse_sets = conn.execute(
+            text("SELECT count(*) FROM cell_sets WHERE params->'baseline' ? 'coarse_for'")
+        ).scalar_one()
+    assert n_cells >= 8 and coarse_sets == 1
+    photo, truth = queries("lund")[0]
+
+    def ask(*extra: str) -> tuple[dict, str]:  # type: ignore[type-arg]
+        done = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--json", "--explain",
+                   *extra)  # fmt: skip
+        assert done.exit_code == 0, done.output
+        return json.loads(done.stdout), done.stderr
+
+    narrowed, said = ask()
+    every, _ = ask("--preselect", "0")
+    assert "coarse index" not in said
+    assert 0 < len(narrowed["explain"]["cells_searched"]) < n_cells
+    assert len(every["explain"]["cells_searched"]) == n_cells
+    assert narrowed["results"][0]["image_id"] == every["results"][0]["image_id"]
+    top = narrowed["results"][0]
+    assert metres(top["lat"], top["lon"], float(truth["lat"]), float(truth["lon"])) <= 30
+
+    with engine.begin() as conn:
+        conn.execute(text("DELETE FROM cell_sets WHERE purpose = 'baseline'"))
+    unnarrowed, said = ask()
+    assert said.count("has no coarse index") == 1, said
+    assert len(unnarrowed["explain"]["cells_searched"]) == n_cells
+    assert unnarrowed["results"] == every["results"]
+    built = cli(db_url, tmp_path, "index", "build", "-c", "lund")
+    assert built.exit_code == 0 and "coarse index: cell" in built.stderr, built.output
+    again, said = ask()
+    assert "coarse index" not in said
+    assert again["results"] == narrowed["results"]

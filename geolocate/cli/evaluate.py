@@ -22,6 +22,7 @@ from geolocate.cli.options import (
     MemoryBudget,
     MinConfidence,
     Placement,
+    Preselect,
     Quiet,
     Scheduler,
     SearchPlacement,
@@ -106,6 +107,7 @@ def evaluate(
         ),
     ] = False,
     checks: Checks = MatchParams.checks,
+    preselect: Preselect = MatchParams.preselect,
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
     min_confidence: MinConfidence = PoolParams.unknown_below,
     memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
@@ -162,7 +164,9 @@ def evaluate(
     (a manifest's matches column); the median and 90th-percentile error of the estimated
     position; and how the confidence behaves (share answered, precision of the answers).
     The run is stored in the catalogue (evaluation_runs, evaluation_queries) with a
-    per-query CSV. Results go to stdout, progress to stderr.
+    per-query CSV; every call evaluates anew and stores a new run (only `geolocate demo`
+    reuses a stored run made with the same queries, cells, indexes and code). Results go
+    to stdout, progress to stderr.
 
     Examples:
 
@@ -206,7 +210,7 @@ def evaluate(
         ablate=ablate,
         workers=workers_or_all(workers),
         query=QueryOptions(
-            match=MatchParams(checks=checks, max_dist_sq=max_dist),
+            match=MatchParams(checks=checks, max_dist_sq=max_dist, preselect=preselect),
             pool=PoolParams(unknown_below=min_confidence),
             memory_budget=memory_budget_mb << 20,
             search=search_options(settings, placement, scheduler, leaves, budget, st),

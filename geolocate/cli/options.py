@@ -24,6 +24,15 @@ Collection = Annotated[
         show_default=False,
     ),
 ]
+Preselect = Annotated[
+    int,
+    typer.Option(
+        "--preselect",
+        help="Where the prior leaves 8 cells or more (none: all of them), search the coarse "
+        "index first and then only the cells holding its N best images (10); 0: every cell.",
+        min=0,
+    ),
+]
 Checks = Annotated[
     int | None,
     typer.Option(

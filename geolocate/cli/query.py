@@ -20,6 +20,7 @@ from geolocate.cli.options import (
     MemoryBudget,
     MinConfidence,
     Placement,
+    Preselect,
     Quiet,
     Scheduler,
     SearchPlacement,
@@ -74,6 +75,7 @@ def query(
     ] = None,
     top_k: Annotated[int, typer.Option("--top-k", "-k", help="Results to show.", min=1)] = 10,
     checks: Checks = MatchParams.checks,
+    preselect: Preselect = MatchParams.preselect,
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
     min_confidence: MinConfidence = PoolParams.unknown_below,
     batch: Annotated[
@@ -136,7 +138,7 @@ def query(
         raise ConfigError("give one PHOTO, or --batch FOLDER|LIST")
     options = QueryOptions(
         top=top_k,
-        match=MatchParams(checks=checks, max_dist_sq=max_dist),
+        match=MatchParams(checks=checks, max_dist_sq=max_dist, preselect=preselect),
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
         search=search_options(settings, placement, scheduler, leaves, budget, st),
@@ -155,6 +157,8 @@ def query(
                 f"is the inlier-lead curve, not a probability (`geolocate calibrate -c "
                 f"{localizer.ws.collection}` learns one)"
             )
+        for line in [] if quiet else localizer.setup_notes:
+            err.print(f"note: {line}")
         progress(Event(TASK, total=len(photos)))
         for path in photos:
             try:

@@ -6,12 +6,11 @@ A baseline set is reused when one exists for the same images (sha256 of their id
 for ``fixed``, the same dynamic set it was matched to: a re-run builds nothing.
 """
 
-import json
 from dataclasses import dataclass
 from typing import Any
 
 from geolocate.catalogue import cellsets, collections
-from geolocate.catalogue.sql import DB, one, scalar
+from geolocate.catalogue.sql import DB, one
 from geolocate.cells import DynamicOptions, FixedOptions, build_dynamic, build_fixed
 from geolocate.errors import ConfigError
 from geolocate.evaluate.fixed_match import MEMORY_TOLERANCE, choose_fixed, load_positions
@@ -67,17 +66,6 @@ def set_stats(conn: DB, set_id: int, collection_features: int) -> dict[str, Any]
     }
 
 
-def find_baseline(conn: DB, collection_id: int, key: dict[str, Any]) -> int | None:
-    """The newest baseline set built for ``key`` (scheme, images, matched-to set), if any."""
-    found = scalar(
-        conn,
-        "SELECT id FROM cell_sets WHERE collection_id = %(c)s AND purpose = 'baseline' "
-        "AND params->'baseline' = %(k)s::jsonb ORDER BY version DESC LIMIT 1",
-        {"c": collection_id, "k": json.dumps(key, sort_keys=True)},
-    )
-    return None if found is None else int(found)
-
-
 def prepare_sets(
     ws: Workspace, schemes: list[str], *, workers: int = 2, progress: Progress = silent
 ) -> tuple[list[SchemeSet], list[str]]:
@@ -110,7 +98,7 @@ def prepare_sets(
         if scheme == "fixed":
             key |= {"matched_to_set": dyn_id, "tolerance": MEMORY_TOLERANCE}
         with ws.engine.connect() as conn:
-            found = find_baseline(conn, col.id, key)
+            found = cellsets.find_baseline(conn, col.id, key)
         if found is not None:
             note(progress, f"{scheme}: reusing baseline cell set {found}")
             chosen.append(SchemeSet(scheme, found, True, {}))

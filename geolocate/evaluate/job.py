@@ -19,6 +19,7 @@ from geolocate.evaluate.runner import EvalOptions, Evaluation, evaluate
 from geolocate.evaluate.truth import QueryCase, load_queries
 from geolocate.hashing import sha256_hex
 from geolocate.index import build as index_build
+from geolocate.index import coarse
 from geolocate.progress import Progress, note, silent
 from geolocate.words import plural
 from geolocate.workspace import Workspace
@@ -85,6 +86,9 @@ def run_evaluation(
         # The indexes' backend and trees decide the answers (and, with no --checks, the
         # budget): a rebuild with others must not reuse a stored run.
         built = None if set_id is None else index_build.set_params(conn, set_id)
+        # With a coarse index the query searches only the cells of its best images.
+        serving = cellsets.current(conn, col)
+        coarse_cell = None if serving is None else coarse.find(conn, col.id, serving.id)
     params = {
         "queries": source,
         "queries_sha256": _digest(source),
@@ -95,6 +99,7 @@ def run_evaluation(
         "ablate": options.ablate,
         "cell_set_id": set_id,
         "index": None if built is None else built.as_dict(),
+        "coarse_cell": coarse_cell,
         # The collection's upright setting when the options leave it to the collection: a
         # changed setting must not reuse a stored run.
         "match": {**asdict(options.query.match), "upright": _upright(options, col)},

@@ -35,7 +35,7 @@ from geolocate.index.folder import (
 from geolocate.index.folder import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool, exit_if_orphaned, workers_or_all
-from geolocate.progress import Event, Progress, silent
+from geolocate.progress import Event, Progress, note, silent
 from geolocate.workspace import Workspace
 
 if TYPE_CHECKING:
@@ -187,6 +187,11 @@ def build_indexes(
     for result in build_many(ws, col.id, todo, params, workers, executor):
         results.append(result)
         progress(Event("building indexes", advance=1))
+    if options.cell_set_id is None:
+        from geolocate.index import coarse  # it builds through this stage: import here
+
+        for built in coarse.ensure(ws, workers, progress):
+            note(progress, f"coarse index: cell {built.cell_id} {built.status}")
     return results
 
 

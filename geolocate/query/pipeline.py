@@ -23,11 +23,13 @@ from geolocate.catalogue.images import Place
 from geolocate.errors import InvalidOption, NotReady, RejectedItem
 from geolocate.features.image import load_gray
 from geolocate.features.sift import extract
+from geolocate.index import coarse
 from geolocate.parallel import workers_or_all
 from geolocate.query import calibrated
 from geolocate.query import notes as prior_notes
 from geolocate.query.match import CellVotes, ImageMatch, verify
 from geolocate.query.pool import estimate, pool, rank
+from geolocate.query.preselect import image_cells, preselect
 from geolocate.query.prior import Prior
 from geolocate.query.result import DEFAULT_MEMORY_BUDGET as DEFAULT_MEMORY_BUDGET
 from geolocate.query.result import VERIFY
@@ -59,6 +61,7 @@ class Localizer:
             self.collection = collections.require(conn, ws.collection)
             self.collection.require_features()
             self.cell_set_id = self._check_cells(conn, cell_set_id) if self.by_cells else None
+            self.coarse_cell, self.setup_notes = self._coarse(conn, options)
             self.extent = collections.extent(conn, self.collection)
             stored = calibrations.latest(conn, self.collection.id)
         self.calibration = None if stored is None else calibrated.Calibration.from_dict(stored)
@@ -82,6 +85,7 @@ class Localizer:
         threads = workers_or_all(options.threads)
         self._threads = ThreadPoolExecutor(threads) if threads > 1 else None
         self._ransac_runs = 0
+        self._image_cells: dict[int, list[int]] | None = None
 
     def localize(
         self, photo: Path, prior: Prior | None = None, exclude: frozenset[int] = frozenset()
@@ -123,7 +127,19 @@ class Localizer:
             notes.append(warning)
 
         t = time.perf_counter()
+        coarse_traffic = None
+        if self.coarse_cell is not None and len(cells) >= coarse.MIN_CELLS:
+            found, coarse_traffic = self.searcher.votes(
+                query, [self.coarse_cell], notes, self._map, exclude
+            )
+            cells = preselect(
+                found[self.coarse_cell], cells, self._holding(), self.options.match.preselect
+            )
+            timings["coarse"] = time.perf_counter() - t
+            t = time.perf_counter()
         searched, traffic = self.searcher.votes(query, cells, notes, self._map, exclude)
+        if coarse_traffic is not None:
+            traffic = traffic.plus(coarse_traffic, len(query))
         timings["load"] = traffic.load_s
         timings["match"] = time.perf_counter() - t - traffic.load_s
 
@@ -197,6 +213,32 @@ class Localizer:
             query, worth, searched, places, self.options.match, rule, self._map
         )
         return {m.image_id: (m, c.cells) for c, m in done}, places
+
+    def _coarse(self, conn: Connection, options: QueryOptions) -> tuple[int | None, list[str]]:
+        """The coarse index's cell to search first (None: search every cell), and a note
+        for the user when a collection with many cells has none."""
+        if self.cell_set_id is None or options.match.preselect <= 0:
+            return None, []
+        serving = cellsets.current(conn, self.collection)
+        if serving is None:
+            return None, []
+        found = coarse.find(conn, self.collection.id, serving.id)
+        if found is None and serving.n_cells >= coarse.MIN_CELLS:
+            return None, [
+                f"collection {self.ws.collection!r} has no coarse index for its cells: a query "
+                f"without a prior searches all {serving.n_cells} cells (`geolocate index build "
+                f"-c {self.ws.collection}` builds it)"
+            ]
+        return found, []
+
+    def _holding(self) -> dict[int, list[int]]:
+        """image id -> the cells of the searched set that hold it (read once)."""
+        if self._image_cells is None:
+            assert self.cell_set_id is not None
+            with self.engine.connect() as conn:
+                cells = [c for c, _ in cellsets.cells(conn, self.cell_set_id)]
+                self._image_cells = image_cells(cellsets.member_lists(conn, cells))
+        return self._image_cells
 
     def _check_cells(self, conn: Connection, cell_set_id: int | None) -> int:
         """The cell set to search; NotReady while it has no cells or no index."""
