@@ -1,10 +1,13 @@
-"""Localize photos against a collection: features → cells of the prior → search → verify →
-pool → estimate.
+"""Localize photos against a collection: features → cells of the prior → (the coarse
+index → the cells of its best images) → search → verify → pool → estimate.
 
 A :class:`Localizer` holds the collection's settings and a searcher
 (:mod:`geolocate.query.searchers`: cells in this process with an LRU cache of loaded
 indexes, cells on a Dask cluster, or an IKdt/DKdt partition set), so a batch of queries
-loads each index once; verification and pooling run here whatever searched.
+loads each index once; verification and pooling run here whatever searched. Where the
+prior leaves many cells, the coarse index (:mod:`geolocate.index.coarse`) is searched
+first, through the same searcher, and only the cells holding its best images are searched
+(:mod:`geolocate.query.preselect`).
 """
 
 import dataclasses
