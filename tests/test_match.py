@@ -110,3 +110,19 @@ def test_pooling_keeps_the_best_score_and_confidence_needs_a_margin(lund) -> Non
     split = estimate(rank(pooled, far), PoolParams())
     assert split.confidence < near.confidence
     assert isinstance(split, Estimate) and split.margin < near.margin
+
+
+def test_one_index_searched_in_parts_on_threads_finds_the_same_neighbours(lund) -> None:  # type: ignore[no-untyped-def]
+    from concurrent.futures import ThreadPoolExecutor
+
+    from geolocate.query.searchers import SPLIT, split_knn
+
+    root, _db, queries, folder, manifest = lund
+    index = LoadedIndex(folder, manifest)
+    desc = extract(load_gray(root / queries[0]["path"]).gray)["desc"]
+    assert len(desc) > 3 * SPLIT  # several parts, the last one short
+    with ThreadPoolExecutor(2) as pool:
+        nn, dist = split_knn(index, lambda fn, items: list(pool.map(fn, items)))(desc, 4, 192)
+    whole = index.search(desc, 4, 192)
+    assert nn.shape == (len(desc), 4)
+    assert (nn == whole[0]).all() and (dist == whole[1]).all()

@@ -17,6 +17,7 @@ FLANN index (:func:`match_cell`), or the merged neighbours of several kd-tree pa
     neighbours (rows, distances) → :func:`correspondences` → :func:`candidates` → :func:`verify`
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -188,30 +189,37 @@ class CellVotes:
     stats: CellStats
 
 
+# k nearest neighbours of descriptors with a budget: row indices and squared distances
+# (LoadedIndex.search, or the same split over threads).
+Knn = Callable[[np.ndarray, int, int | None], tuple[np.ndarray, np.ndarray]]
+
+
 def search_cell(
     index: LoadedIndex,
     query: np.ndarray,
     params: MatchParams,
     exclude: frozenset[int] = frozenset(),
+    knn: Knn | None = None,
 ) -> CellVotes:
     """kNN, the distance and rotation filters, and the votes of one cell (no RANSAC yet).
 
     Database images in ``exclude`` are no neighbours (before the filters and the votes),
     so they can be no candidate and take no candidate's place (the calibration's
-    leave-one-out).
+    leave-one-out). ``knn`` searches the index (default: ``index.search``).
     """
+    knn = knn or index.search
     if len(query) == 0 or len(index) == 0:
         empty = np.zeros(0, dtype=np.int64)
         nothing = Correspondences(empty, empty, np.zeros(0, np.float32), index.rows[:0])
         return CellVotes(nothing, [], CellStats(0, 0, 0, 0))
     if not exclude:
-        nn, dist = index.search(query["desc"], params.k, params.checks)
+        nn, dist = knn(query["desc"], params.k, params.checks)
         keys = nn.astype(np.int64)
     else:
         # A database photo queried against its own index finds its own features first:
         # one more neighbour each, and the first k that are not excluded are kept, so
         # the others get the k neighbours a new photo's features would.
-        nn, dist = index.search(query["desc"], params.k + 1, params.checks)
+        nn, dist = knn(query["desc"], params.k + 1, params.checks)
         keys = nn.astype(np.int64)
         ids = np.fromiter(exclude, dtype=np.int64)
         ok = (keys >= 0) & ~np.isin(index.rows["image_id"][np.maximum(nn, 0)], ids)

@@ -39,7 +39,14 @@ from geolocate.index import flann
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
-from geolocate.query.match import CellVotes, MatchParams, candidates, correspondences, search_cell
+from geolocate.query.match import (
+    CellVotes,
+    Knn,
+    MatchParams,
+    candidates,
+    correspondences,
+    search_cell,
+)
 from geolocate.workspace import Workspace
 
 PARTITIONS = 0  # the key of a partition set's votes (cell ids start at 1)
@@ -119,6 +126,14 @@ class LocalCells:
         indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
         load_s = time.perf_counter() - t
 
+        if len(indexes) == 1:  # one index (the coarse one, or a small prior's cell)
+            cell_id, index = indexes[0]
+            started = time.process_time()  # the query's threads: fan runs the parts there
+            found = search_cell(index, query, self.params, exclude, split_knn(index, fan))
+            cpu_s = time.process_time() - started
+            traffic = Traffic(len(query), 0, 1, cpu_s, 1.0, load_s)
+            return {cell_id: found}, traffic
+
         def search(item: tuple[int, LoadedIndex]) -> tuple[CellVotes, float]:
             started = time.thread_time()  # of the thread that searches: fan may use several
             found = search_cell(item[1], query, self.params, exclude)
@@ -155,6 +170,24 @@ class LocalCells:
 
     def close(self) -> None:
         self.cache.clear()
+
+
+SPLIT = 128  # query features per kNN part when one index is searched on the query's threads
+
+
+def split_knn(index: LoadedIndex, fan: Map) -> Knn:
+    """``index.search`` with the query's features split into parts searched on ``fan``'s
+    threads: one index otherwise keeps one core busy. Each feature's search is its own, so
+    the neighbours are those of one search of all."""
+
+    def knn(desc: np.ndarray, k: int, checks: int | None) -> tuple[np.ndarray, np.ndarray]:
+        starts = list(range(0, len(desc), SPLIT))
+        if len(starts) < 2:
+            return index.search(desc, k, checks)
+        parts = fan(lambda at: index.search(desc[at : at + SPLIT], k, checks), starts)
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    return knn
 
 
 def _local_only(exclude: frozenset[int]) -> None:
