@@ -26,11 +26,12 @@ from geolocate.workspace import Workspace
 
 @pytest.fixture(scope="module")
 def lund(module_db_url) -> Iterator[tuple[object, Path, Engine]]:  # type: ignore[no-untyped-def]
-    """Lund's database photos with cells, cell indexes and IKdt/DKdt sets of 4 partitions."""
+    """Lund's database photos with cells (n_max 1: 8 or more, so the coarse index is built and
+    searched first), cell indexes and IKdt/DKdt sets of 4 partitions."""
     url = module_db_url
     data, engine = ingest_lund(url, "gldq-")
     for args in (
-        ("cells", "build", "-c", "lund", "--n-max", "6"),
+        ("cells", "build", "-c", "lund", "--n-max", "1"),
         ("index", "build", "-c", "lund"),
         ("index", "build", "-c", "lund", "--placement", "ikdt", "-m", "4"),
         ("index", "build", "-c", "lund", "--placement", "dkdt", "-m", "4"),
@@ -83,6 +84,9 @@ def test_cells_on_the_cluster_answer_as_the_local_engine(lund, cluster) -> None:
     remote = localize_all(ws, SearchOptions(scheduler=str(cluster.scheduler_address)))
     assert answers(remote) == answers(local)
     assert all(r.traffic.bytes_shipped > 0 for r in remote)  # it did search on the workers
+    # the coarse index first, then the cells of its best images: on the workers too
+    assert all("coarse" in r.timings for r in local + remote)
+    assert [r.cells for r in remote] == [r.cells for r in local]
     right = sum(
         metres(r.estimate.lat, r.estimate.lon, lat, lon) <= 80
         for r, (_, lat, lon) in zip(remote, queries(), strict=True)
