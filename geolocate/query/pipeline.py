@@ -141,10 +141,10 @@ class Localizer:
             timings["coarse"] = time.perf_counter() - t
             t = time.perf_counter()
         searched, traffic = self.searcher.votes(query, cells, notes, self._map, exclude)
+        timings["load"] = traffic.load_s  # the cells' (the coarse index's is in "coarse")
+        timings["match"] = time.perf_counter() - t - traffic.load_s
         if coarse_traffic is not None:
             traffic = traffic.plus(coarse_traffic, len(query))
-        timings["load"] = traffic.load_s
-        timings["match"] = time.perf_counter() - t - traffic.load_s
 
         t = time.perf_counter()
         if self.options.verify == "per-cell":
