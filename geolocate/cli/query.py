@@ -121,6 +121,7 @@ def query(
       geolocate query photo.jpg -c lund --prior 55.698,13.195,300 --json
       geolocate query photo.jpg -c lund --prior-bbox 13.18,55.69,13.21,55.71
       geolocate query --batch photos/ -c lund --json > answers.jsonl
+      geolocate query photo.jpg -c city --preselect 0 --explain   # every cell, no coarse index
       geolocate query photo.jpg -c lund --placement dkdt --budget 128 --scheduler cluster
 
     --placement ikdt|dkdt searches a partition set (the whole collection split over M
