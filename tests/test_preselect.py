@@ -3,7 +3,8 @@
 import numpy as np
 
 from geolocate.query.match import CellStats, CellVotes, Correspondences
-from geolocate.query.preselect import MIN_VOTES, image_cells, preselect
+from geolocate.features.sift import FEATURE_DTYPE
+from geolocate.query.preselect import MIN_VOTES, coarse_features, image_cells, preselect
 
 
 def test_preselect_takes_the_cells_of_the_best_coarse_candidates_inside_the_prior() -> None:
@@ -27,3 +28,11 @@ def test_preselect_takes_the_cells_of_the_best_coarse_candidates_inside_the_prio
     assert preselect(found, [2, 3, 4, 5], holding, 10) == [2, 3, 4, 5]
     assert preselect(coarse({14: MIN_VOTES - 1}), [1, 4], holding, 10) == []
     assert preselect(coarse({}), [1, 2, 3], holding, 10) == []
+
+
+def test_coarse_search_takes_the_strongest_half_of_the_features_at_least_200() -> None:
+    query = np.zeros(1000, dtype=FEATURE_DTYPE)
+    query["x"] = np.arange(1000)  # SIFT's order: strongest first
+    assert list(coarse_features(query)["x"]) == list(range(500))
+    assert list(coarse_features(query[:301])["x"]) == list(range(200))  # half is under 200
+    assert list(coarse_features(query[:150])["x"]) == list(range(150))  # a small query: all

@@ -32,7 +32,7 @@ from geolocate.query import calibrated
 from geolocate.query import notes as prior_notes
 from geolocate.query.match import CellVotes, ImageMatch, verify
 from geolocate.query.pool import estimate, pool, rank
-from geolocate.query.preselect import image_cells, preselect
+from geolocate.query.preselect import coarse_features, image_cells, preselect
 from geolocate.query.prior import Prior
 from geolocate.query.result import DEFAULT_MEMORY_BUDGET as DEFAULT_MEMORY_BUDGET
 from geolocate.query.result import VERIFY
@@ -133,7 +133,7 @@ class Localizer:
         coarse_traffic = None
         if self.coarse_cell is not None and len(cells) >= coarse.MIN_CELLS:
             found, coarse_traffic = self.searcher.votes(
-                query, [self.coarse_cell], notes, self._map, exclude
+                coarse_features(query), [self.coarse_cell], notes, self._map, exclude
             )
             cells = preselect(
                 found[self.coarse_cell], cells, self._holding(), self.options.match.preselect

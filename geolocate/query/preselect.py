@@ -11,7 +11,15 @@ The floor is lower than verification's (8 matches) on purpose: in one index over
 everything, look-alikes from elsewhere take some of the true image's neighbours, which its
 own smaller cell gives back. On the demo city, the image a query's cells answered with had
 under 8 coarse votes in 1 of 17 right answers (7), and at least 4 in all of them.
+
+The coarse search takes only the query's strongest features (:func:`coarse_features`): it
+chooses cells, it does not answer, and SIFT's strongest responses are its most repeatable
+features. The cells it chooses are then searched with every feature. On the demo city half
+of them (at least 200) halved the coarse search and chose about half as many cells, at the
+same recall within 80 m @1 and @5 with and without a prior (bench/latency.py).
 """
+
+import math
 
 from collections.abc import Mapping, Sequence
 
@@ -20,6 +28,16 @@ import numpy as np
 from geolocate.query.match import CellVotes
 
 MIN_VOTES = 4
+SHARE = 0.5  # of the query's features the coarse search takes, strongest first ...
+MIN_FEATURES = 200  # ... but at least this many (every feature of a smaller query)
+
+
+def coarse_features(query: np.ndarray) -> np.ndarray:
+    """The features the coarse search takes: the strongest :data:`SHARE` of ``query``, at
+    least :data:`MIN_FEATURES`. ``query`` is in SIFT's order, strongest response first
+    (:func:`geolocate.features.sift.extract`; the feature store keeps that order)."""
+    n = max(math.ceil(len(query) * SHARE), min(len(query), MIN_FEATURES))
+    return query[:n]
 
 
 def image_cells(members: Mapping[int, Sequence[int]]) -> dict[int, list[int]]:
