@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from geolocate.query.match import CellStats, CellVotes, Correspondences
 from geolocate.features.sift import FEATURE_DTYPE
+from geolocate.query.match import CellStats, CellVotes, Correspondences
 from geolocate.query.preselect import MIN_VOTES, coarse_features, image_cells, preselect
 
 

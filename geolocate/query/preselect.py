@@ -20,7 +20,6 @@ same recall within 80 m @1 and @5 with and without a prior (bench/latency.py).
 """
 
 import math
-
 from collections.abc import Mapping, Sequence
 
 import numpy as np
