@@ -14,6 +14,7 @@ from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
 from geolocate.cli import app
+from geolocate.evaluate import forecast
 from geolocate.evaluate.metrics import Hit, Outcome, coverage_curve, metres, precision_at, recall_at
 from geolocate.evaluate.runner import simulated_prior
 from geolocate.evaluate.truth import QueryCase, load_queries
@@ -252,3 +253,24 @@ def test_measures_on_outcomes_made_by_hand() -> None:
     assert precision_at(outcomes, 2) == 1.0
     # thresholds 0.9, 0.6, 0.2: coverage 1/4, 2/4, 3/4; precision 1, 1/2, 1/3
     assert coverage_curve(outcomes, 80) == [(0.9, 0.25, 1.0), (0.6, 0.5, 0.5), (0.2, 0.75, 1 / 3)]
+
+
+def test_the_report_says_how_many_right_answers_any_threshold_could_answer() -> None:
+    # Scores 0.9 0.8 0.7 0.6 0.1: right, right, wrong, right, right.
+    outcomes = [_outcome([10], None, c, e) for c, e in
+                [(0.9, 5), (0.8, 5), (0.7, 500), (0.6, 5), (0.1, 5)]]  # fmt: skip
+    curve = coverage_curve(outcomes, 80)
+    assert forecast.best_right_answered(curve, 5, 0.95) == 2  # above the wrong one
+    assert forecast.best_right_answered(curve, 5, 0.85) == 2  # 3 of 4 at 0.6 is too few
+    assert forecast.best_right_answered(curve, 5, 0.8) == 4  # 4 of 5: every one
+    assert forecast.best_right_answered(curve[:1], 5, 1.01) == 0
+
+    section = forecast.confidence_section(outcomes, 80, 0.5, None)["curve"]
+    assert (section["right"], section["right_answered"], section["best_right_answered"]) == (
+        4, 3, 2)  # fmt: skip
+    rows = dict(forecast.rows({"confidence": {"calibration": None, "curve": section}}, 5))
+    assert rows["inlier-lead curve (known >= 0.50)"] == (
+        "answered 80.0%, precision 75.0%, ECE "
+        f"{section['ece']:.3f}; 3 of 4 right estimates answered (any threshold at >= 95% "
+        "precision: at most 2)"
+    )

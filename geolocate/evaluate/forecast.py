@@ -3,8 +3,11 @@
 - **confidence** (issue 14): for the calibrated score (where the collection has a
   calibration) and today's curve beside it — the reliability bins (mean confidence
   against the share right), the expected calibration error, the coverage-precision curve
-  as the threshold falls, and the share answered with its precision at each score's own
-  threshold;
+  as the threshold falls, the share answered with its precision at each score's own
+  threshold, and how many right estimates it answers against the most that *any*
+  threshold on the same score could answer at the target precision (picked with the
+  queries' own truth): where the two are equal, the ordering of the answers, not the
+  calibration, is what keeps the rest unanswered;
 - **coverage** (Fig. 2 of the cell paper): the distance from each query's true position
   to the nearest database photo (by the catalogue's KNN), its quantiles, and recall
   within X m @k over the *answerable* queries — those with a database photo within
@@ -23,6 +26,7 @@ from geolocate.evaluate import reliability
 from geolocate.evaluate.metrics import Outcome, coverage_curve, recall_at
 
 ANSWERABLE_M = 50.0
+TARGET_PRECISION = 0.95  # an uncalibrated collection's (calibrate --precision's default)
 CURVE_POINTS = 40  # the coverage curve is thinned to about this many points
 
 
@@ -30,7 +34,16 @@ def _right(o: Outcome, within_m: float) -> bool:
     return o.error_m is not None and o.error_m <= within_m
 
 
-def _score(outcomes: list[Outcome], within_m: float, threshold: float) -> dict[str, Any]:
+def best_right_answered(curve: list[tuple[float, float, float]], n: int, target: float) -> int:
+    """The most right answers of any threshold on a coverage curve (:func:`coverage_curve`
+    of ``n`` outcomes) whose answers are at least ``target`` right."""
+    best = [round(coverage * n * precision) for _, coverage, precision in curve]
+    return max((b for b, (_, _, p) in zip(best, curve, strict=True) if p >= target), default=0)
+
+
+def _score(
+    outcomes: list[Outcome], within_m: float, threshold: float, target: float
+) -> dict[str, Any]:
     """One score's measures; ``o.confidence`` holds the score of each outcome."""
     estimated = [o for o in outcomes if o.est_lat is not None]
     c = [o.confidence for o in estimated]
@@ -48,6 +61,10 @@ def _score(outcomes: list[Outcome], within_m: float, threshold: float) -> dict[s
         "answered_precision": (
             sum(_right(o, within_m) for o in answered) / len(answered) if answered else None
         ),
+        "right": sum(y),
+        "right_answered": sum(_right(o, within_m) for o in answered),
+        "target_precision": target,
+        "best_right_answered": best_right_answered(curve, len(outcomes), target),
     }
 
 
@@ -64,15 +81,16 @@ def confidence_section(
         else {k: calibration[k] for k in ("version", "threshold", "target_precision", "within_m")}
     }
     if calibration is None:
-        out["curve"] = _score(outcomes, within_m, curve_threshold)
+        out["curve"] = _score(outcomes, within_m, curve_threshold, TARGET_PRECISION)
         return out
-    out["calibrated"] = _score(outcomes, within_m, float(calibration["threshold"]))
+    target = float(calibration["target_precision"])
+    out["calibrated"] = _score(outcomes, within_m, float(calibration["threshold"]), target)
     as_curve = [
         replace(o, confidence=o.curve_confidence or 0.0)
         for o in outcomes
         if o.est_lat is None or o.curve_confidence is not None
     ]
-    out["curve"] = _score(as_curve, within_m, curve_threshold)
+    out["curve"] = _score(as_curve, within_m, curve_threshold, target)
     return out
 
 
@@ -116,13 +134,17 @@ def rows(extra: dict[str, Any], n_queries: int) -> list[tuple[str, str]]:
                 continue
             ece = "-" if s["ece"] is None else f"{s['ece']:.3f}"
             where = f"v{cal['version']}, " if key == "calibrated" and cal else ""
-            out.append(
-                (
-                    f"{name} ({where}known >= {s['threshold']:.2f})",
-                    f"answered {pct(s['answered'])}, precision {pct(s['answered_precision'])}, "
-                    f"ECE {ece}",
-                )
+            text = (
+                f"answered {pct(s['answered'])}, precision {pct(s['answered_precision'])}, "
+                f"ECE {ece}"
             )
+            if "best_right_answered" in s:  # runs stored before it lack it
+                text += (
+                    f"; {s['right_answered']} of {s['right']} right estimates answered (any "
+                    f"threshold at >= {100 * s['target_precision']:.0f}% precision: at most "
+                    f"{s['best_right_answered']})"
+                )
+            out.append((f"{name} ({where}known >= {s['threshold']:.2f})", text))
     cov = extra.get("coverage")
     if cov:
         q = cov["nearest_quantiles"]
