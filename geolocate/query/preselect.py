@@ -10,7 +10,8 @@ photo is.
 The floor is lower than verification's (8 matches) on purpose: in one index over
 everything, look-alikes from elsewhere take some of the true image's neighbours, which its
 own smaller cell gives back. On the demo city, the image a query's cells answered with had
-under 8 coarse votes in 1 of 17 right answers (7), and at least 4 in all of them.
+under 8 coarse votes in 1 of 17 right answers (7), and at least 4 in all of them (measured
+when the coarse search took every feature; the recall held with half, below).
 
 The coarse search takes only the query's strongest features (:func:`coarse_features`): it
 chooses cells, it does not answer, and SIFT's strongest responses are its most repeatable
