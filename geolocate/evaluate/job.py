@@ -87,8 +87,7 @@ def run_evaluation(
         # budget): a rebuild with others must not reuse a stored run.
         built = None if set_id is None else index_build.set_params(conn, set_id)
         # With a coarse index the query searches only the cells of its best images.
-        serving = cellsets.current(conn, col)
-        coarse_cell = None if serving is None else coarse.find(conn, col.id, serving.id)
+        _, coarse_cell = coarse.for_serving(conn, col)
     params = {
         "queries": source,
         "queries_sha256": _digest(source),

@@ -19,6 +19,8 @@ one more index over the images (1/overlap of the cells' bytes: 45% on the demo c
 from typing import Any
 
 from geolocate.catalogue import cellsets, collections
+from geolocate.catalogue.cellsets import CellSet
+from geolocate.catalogue.collections import Collection
 from geolocate.catalogue.sql import DB
 from geolocate.cells import DynamicOptions, build_dynamic
 from geolocate.index.build import BuildResult, IndexOptions, build_indexes, resolved_params
@@ -41,6 +43,12 @@ def find(conn: DB, collection_id: int, serving_set_id: int) -> int | None:
     if len(cells) != 1 or not cellsets.indexed(conn, cells):
         return None
     return cells[0]
+
+
+def for_serving(conn: DB, col: Collection) -> tuple[CellSet | None, int | None]:
+    """The collection's serving set and the cell of its coarse index (None: either missing)."""
+    serving = cellsets.current(conn, col)
+    return serving, None if serving is None else find(conn, col.id, serving.id)
 
 
 def ensure(ws: Workspace, workers: int = 1, progress: Progress = silent) -> list[BuildResult]:

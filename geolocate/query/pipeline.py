@@ -222,11 +222,8 @@ class Localizer:
         for the user when a collection with many cells has none."""
         if self.cell_set_id is None or options.match.preselect <= 0:
             return None, []
-        serving = cellsets.current(conn, self.collection)
-        if serving is None:
-            return None, []
-        found = coarse.find(conn, self.collection.id, serving.id)
-        if found is None and serving.n_cells >= coarse.MIN_CELLS:
+        serving, found = coarse.for_serving(conn, self.collection)
+        if serving is not None and found is None and serving.n_cells >= coarse.MIN_CELLS:
             return None, [
                 f"collection {self.ws.collection!r} has no coarse index for its cells: a query "
                 f"without a prior searches all {serving.n_cells} cells (`geolocate index build "
