@@ -37,8 +37,7 @@ def _right(o: Outcome, within_m: float) -> bool:
 def best_right_answered(curve: list[tuple[float, float, float]], n: int, target: float) -> int:
     """The most right answers of any threshold on a coverage curve (:func:`coverage_curve`
     of ``n`` outcomes) whose answers are at least ``target`` right."""
-    best = [round(coverage * n * precision) for _, coverage, precision in curve]
-    return max((b for b, (_, _, p) in zip(best, curve, strict=True) if p >= target), default=0)
+    return max((round(c * n * p) for _, c, p in curve if p >= target), default=0)
 
 
 def _score(
