@@ -288,9 +288,15 @@ def test_damaged_partition_and_top_tree_are_refused_then_rebuilt(lund, scheduler
     visits = opened.visits(query["desc"], 256, 300.0)  # every leaf
     with (
         open_executor(scheduler, 1, site) as executor,
-        pytest.raises(CorruptIndex, match=f"partition set {first['set_id']} partition 0 refused"),
+        pytest.raises(
+            CorruptIndex, match=f"partition set {first['set_id']} partition 0 refused"
+        ) as refused,
     ):
         search_visits(executor, site, opened.refs, query["desc"], visits, 4)
+    # The remedy names the set's own placement and M: a plain `index build` says "up to date".
+    remedy = "`geolocate index build -c lund --placement dkdt --leaves 2 --split median"
+    assert f"rebuild it with {remedy} --skip" in str(refused.value)
+    assert "--seed 7`" in str(refused.value)
     assert opened.row.top_tree_path is not None
     tree_file = data / opened.row.top_tree_path
     raw = bytearray(tree_file.read_bytes())

@@ -72,6 +72,9 @@ class IndexRef:
     path: str | None  # folder relative to the data folder; None: holds no feature
     manifest: Manifest | None
     n_features: int
+    # The command that rebuilds this index when it is found damaged (the default suits a
+    # cell; a partition names its set's placement and M, which `index build` alone skips).
+    remedy: str = "geolocate index build"
 
     @property
     def key(self) -> tuple[str, int, int, str | None]:
@@ -208,8 +211,11 @@ def partition_refs(conn: Connection, set_id: int) -> dict[int, IndexRef]:
     """The partitions in service of a set, by number."""
     rows = conn.execute(
         text(
-            "SELECT partition, path, manifest, n_features FROM partitions WHERE set_id = :s "
-            "ORDER BY partition"
+            "SELECT p.partition, p.path, p.manifest, p.n_features, s.placement, s.n_partitions, "
+            "s.split, s.skip, s.seed, s.cell_set_id, c.name AS collection "
+            "FROM partitions p JOIN partition_sets s ON s.id = p.set_id "
+            "JOIN collections c ON c.id = s.collection_id WHERE p.set_id = :s "
+            "ORDER BY p.partition"
         ),
         {"s": set_id},
     )
@@ -221,9 +227,21 @@ def partition_refs(conn: Connection, set_id: int) -> dict[int, IndexRef]:
             r.path,
             Manifest(**r.manifest) if r.manifest is not None else None,
             int(r.n_features),
+            _rebuild_command(r),
         )
         for r in rows
     }
+
+
+def _rebuild_command(r: Any) -> str:
+    """The `index build` that finds this set again (its identity) and repairs its damage."""
+    words = [f"geolocate index build -c {r.collection} --placement {r.placement}"]
+    words.append(f"--leaves {r.n_partitions}")
+    if r.placement == "dkdt":
+        words.append(f"--split {r.split} --skip {r.skip} --seed {r.seed}")
+    if r.cell_set_id is not None:
+        words.append(f"--cell-set {r.cell_set_id}")
+    return " ".join(words)
 
 
 def data_sha256(files: dict[str, dict[str, Any]] | None) -> str:

@@ -207,9 +207,7 @@ def resident_index(ref: parts.IndexRef, site: Site) -> LoadedIndex:
             return state.index(ref.key, ref.label, folder, manifest)
         return _LOCAL_CACHE.get(ref.key, lambda: LoadedIndex(folder, manifest))
     except CorruptIndex as exc:
-        raise CorruptIndex(
-            f"{ref.label} refused: {exc}; rebuild it with `geolocate index build`"
-        ) from None
+        raise CorruptIndex(f"{ref.label} refused: {exc}; rebuild it with `{ref.remedy}`") from None
 
 
 def search_index(job: SearchJob, site: Site, k: int) -> PartitionHits:
