@@ -114,6 +114,35 @@ def test_prior_selects_cells_and_filters_results(
             everything["estimate"],
         ), large
 
+    # Invalid polygons (GEOS would throw deep in the cell search) are repaired by PostGIS and
+    # said so: a bow tie through the photo's position, and two overlapping squares around it.
+    d = 0.002
+    bow = [[lon - d, lat - d], [lon + d, lat + d], [lon + d, lat - d], [lon - d, lat + d]]
+    square = [[lon - d, lat - d], [lon + d, lat - d], [lon + d, lat + d], [lon - d, lat + d]]
+    shifted = [[x + d / 2, y] for x, y in square]
+    shapes = {
+        "bowtie": {"type": "Polygon", "coordinates": [[*bow, bow[0]]]},
+        "overlap": {
+            "type": "MultiPolygon",
+            "coordinates": [[[*square, square[0]]], [[*shifted, shifted[0]]]],
+        },
+    }
+    for name, shape in shapes.items():
+        path = tmp_path / f"{name}.geojson"
+        path.write_text(json.dumps(shape))
+        got = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "--json", "--explain",
+                  "--prior-geojson", str(path))  # fmt: skip
+        assert got.exit_code == 0 and "Traceback" not in got.output, (name, got.output)
+        answer = json.loads(got.stdout)
+        assert any(
+            f"the prior (GeoJSON {name}.geojson) is not a valid polygon" in n
+            and "Self-intersection" in n
+            for n in answer["notes"]
+        ), (name, answer["notes"])
+        assert answer["explain"]["cells_searched"] and answer["results"], name
+        top = answer["results"][0]
+        assert metres(top["lat"], top["lon"], lat, lon) <= 30, name
+
 
 def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=100)

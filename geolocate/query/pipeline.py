@@ -21,7 +21,7 @@ from typing import TypeVar
 import numpy as np
 from sqlalchemy import Connection
 
-from geolocate.catalogue import calibrations, cellsets, collections, images
+from geolocate.catalogue import calibrations, cellsets, collections, geometry, images
 from geolocate.catalogue.images import Place
 from geolocate.errors import InvalidOption, NotReady, RejectedItem
 from geolocate.features.image import load_gray
@@ -115,6 +115,7 @@ class Localizer:
         timings = dict(timings or {})
         notes: list[str] = []
         t = time.perf_counter()
+        prior = self._valid(prior, notes)
         cells, missing = self._cells(prior) if self.by_cells else ([], [])
         timings["cells"] = time.perf_counter() - t
         if missing:
@@ -257,6 +258,20 @@ class Localizer:
                 collection=self.ws.collection,
             )
         return cell_set.id
+
+    def _valid(self, prior: Prior | None, notes: list[str]) -> Prior | None:
+        """The prior, or PostGIS's repair of an invalid polygon (with a note saying so)."""
+        if prior is None or prior.radius_m > 0:
+            return prior  # a circle is a point and a radius: always valid
+        with self.engine.connect() as conn:
+            fixed = geometry.repaired(conn, prior.geojson, f"the prior ({prior.describe()})")
+        if fixed is None:
+            return prior
+        notes.append(
+            f"the prior ({prior.describe()}) is not a valid polygon ({fixed.reason}): searched "
+            "the area ST_MakeValid repairs it to (a folded ring's parts, overlapping parts' union)"
+        )
+        return dataclasses.replace(prior, geojson=fixed.geojson)
 
     def _cells(self, prior: Prior | None) -> tuple[list[int], list[int]]:
         """(indexed, not indexed) cells of the set that intersect the prior (all of them
