@@ -89,3 +89,18 @@ def test_a_row_that_later_succeeds_leaves_no_failure(
     assert (again.ingested, again.present) == (1, 1)
     assert stored(engine) == {str(tmp_path / "set" / n) for n in ("01.jpg", "03.jpg")}
     assert set(failures(engine)) == {f"{manifest}:4"}  # 03.jpg's failure went with success
+
+
+def test_a_fifo_named_jpg_is_one_failure_and_the_ingest_finishes(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """Only regular files are opened: a FIFO would block the hash's open for ever."""
+    folder = tmp_path / "in"
+    copy_photos("lund", folder, ["01.jpg"])
+    os.mkfifo(folder / "02.jpg")
+    result = cli(db_url, tmp_path / "data", "ingest", str(folder), "-c", "f")
+    assert result.exit_code == EXIT_SOME_FAILED, result.output
+    assert stored(engine) == {str(folder / "01.jpg")}
+    assert failures(engine) == {
+        str(folder / "02.jpg"): f"{folder / '02.jpg'}: is a named pipe (FIFO), not a photo file"
+    }

@@ -1,6 +1,7 @@
 """Index build and localization end to end: real photos, real cells, real FLANN indexes."""
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -208,6 +209,19 @@ def test_missing_steps_and_bad_input_are_one_line_errors(
     not_photo.write_text("hello")
     bad_photo = cli(db_url, tmp_path, "query", str(not_photo), "-c", "lund")
     assert bad_photo.exit_code == 1 and "not an image" in bad_photo.output
+    # What is not a regular file says what it is (a FIFO would block the open for ever).
+    fifo = tmp_path / "pipe.jpg"
+    os.mkfifo(fifo)
+    folder = tmp_path / "folder.jpg"
+    folder.mkdir()
+    for path, kind in ((fifo, "a named pipe (FIFO)"), (folder, "a folder")):
+        got = cli(db_url, tmp_path, "query", str(path), "-c", "lund", "--prior-exif", "100")
+        assert got.exit_code == 1 and f"{path}: is {kind}, not a photo file" in got.output
+        assert "Traceback" not in got.output and "no such photo" not in got.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    none = cli(db_url, tmp_path, "query", "--batch", str(empty), "-c", "lund")
+    assert none.exit_code == 2 and f"--batch {empty}: the folder holds no photo" in none.output
 
 
 def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_path: Path) -> None:

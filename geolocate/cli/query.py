@@ -30,6 +30,7 @@ from geolocate.cli.options import (
 from geolocate.cli.progress import Reporter
 from geolocate.errors import ClusterError, ConfigError, GeolocateError, RejectedItem
 from geolocate.evaluate.metrics import metres
+from geolocate.features.image import check_regular
 from geolocate.ingest.exif import gps_position
 from geolocate.ingest.sources import IMAGE_SUFFIXES
 from geolocate.progress import Event
@@ -163,11 +164,12 @@ def query(
         progress(Event(TASK, total=len(photos)))
         for path in photos:
             try:
+                if not path.exists():
+                    raise RejectedItem("missing", f"{path}: no such photo")
+                check_regular(path)  # a folder, FIFO or device says what it is
                 the_prior = fixed_prior
                 if prior_exif is not None:
                     the_prior = priors.from_exif(path, prior_exif)
-                if not path.is_file():
-                    raise RejectedItem("missing", f"{path}: no such photo")
                 result = localizer.localize(path, the_prior)
             except (RejectedItem, GeolocateError) as exc:
                 if batch is None or isinstance(exc, ClusterError):
@@ -228,7 +230,13 @@ def _exif_position(photo: Path) -> tuple[float, float] | None:
 
 def _batch_photos(batch: Path) -> list[Path]:
     if batch.is_dir():
-        return sorted(p for p in batch.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+        found = sorted(p for p in batch.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not found:
+            kinds = ", ".join(sorted(IMAGE_SUFFIXES))
+            raise ConfigError(
+                f"--batch {batch}: the folder holds no photo (no {kinds} file in it or below it)"
+            )
+        return found
     if batch.is_file():
         return [Path(line.strip()) for line in batch.read_text().splitlines() if line.strip()]
     raise ConfigError(f"--batch {batch}: not a folder or a file listing photos")

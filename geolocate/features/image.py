@@ -5,6 +5,7 @@ EXIF orientation, and downsamples during JPEG decoding where it can (``draft``),
 makes large photos cheap to read.
 """
 
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,8 +26,32 @@ class LoadedImage:
     height: int
 
 
+_KINDS = {
+    stat.S_IFDIR: "a folder",
+    stat.S_IFIFO: "a named pipe (FIFO)",
+    stat.S_IFSOCK: "a socket",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+}
+
+
+def check_regular(path: Path) -> None:
+    """RejectedItem unless ``path`` is a regular file (after links): opening a FIFO named
+    ``x.jpg`` would block for ever, and a folder or device is no photo either."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise RejectedItem("missing", f"{path}: no such file") from None
+    except OSError as exc:
+        raise RejectedItem("unreadable", f"{path}: cannot read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(mode):
+        kind = _KINDS.get(stat.S_IFMT(mode), "not a regular file")
+        raise RejectedItem("not-a-file", f"{path}: is {kind}, not a photo file")
+
+
 def open_image(path: Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Image:
-    """Open (not decode) a photo, rejecting empty, non-image and oversized files."""
+    """Open (not decode) a photo, rejecting non-files, empty, non-image and oversized ones."""
+    check_regular(path)
     try:
         if path.stat().st_size == 0:
             raise RejectedItem("empty", f"{path}: empty file")

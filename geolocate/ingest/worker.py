@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from geolocate.errors import RejectedItem
-from geolocate.features.image import DEFAULT_MAX_PIXELS, load_gray, open_image
+from geolocate.features.image import DEFAULT_MAX_PIXELS, check_regular, load_gray, open_image
 from geolocate.features.sift import extract
 from geolocate.hashing import file_sha256
 from geolocate.ingest.exif import Position, from_drone, gps_position
@@ -63,6 +63,7 @@ def scan_item(
             if manifest_position is not None and not need_file:
                 return Scanned(item.path, None, manifest_position, None, None)
             raise RejectedItem("missing", f"{path}: file not found")
+        check_regular(path)  # before hashing: a FIFO would block the open for ever
         try:
             digest = file_sha256(path).digest()
         except OSError as exc:
