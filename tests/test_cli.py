@@ -387,3 +387,20 @@ def test_status_shows_the_libpq_url(db_url: URL) -> None:
     assert shown.startswith("postgresql://") and "+psycopg" not in shown
     with psycopg.connect(shown) as conn:  # what psql would be given
         assert conn.execute("SELECT 1").fetchone() == (1,)
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (["calibrate", "--sample", "99999999999999999999999"], "'--sample'"),
+        (["report", "99999999999999999999"], "'RUN'"),
+        (["evaluate", "--compare", "99999999999999999999", "3"], "'run_ids'"),
+    ],
+)
+def test_numbers_past_the_catalogues_integers_are_usage_errors(args: list[str], name: str) -> None:
+    """They were NumericValueOutOfRange tracebacks from PostgreSQL; now click refuses them
+    before any database is touched, naming the option and the range."""
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert f"Invalid value for {name}" in result.output
+    assert "2147483647" in result.output and "Traceback" not in result.output

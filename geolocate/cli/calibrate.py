@@ -7,7 +7,7 @@ from rich.console import Console
 
 from geolocate import jsonio
 from geolocate.cli.context import settings_of
-from geolocate.cli.options import AsJson, Collection, MemoryBudget, Quiet, Verbose, Workers
+from geolocate.cli.options import ID_MAX, AsJson, Collection, MemoryBudget, Quiet, Verbose, Workers
 from geolocate.cli.progress import Reporter
 from geolocate.parallel import workers_or_all
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, QueryOptions
@@ -21,9 +21,12 @@ def calibrate(
     ctx: typer.Context,
     collection: Collection = None,
     sample: Annotated[
-        int, typer.Option("--sample", help="Database photos to query (a seeded pick).", min=1)
+        int,
+        typer.Option(
+            "--sample", help="Database photos to query (a seeded pick).", min=1, max=ID_MAX
+        ),
     ] = 100,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the pick.", min=0)] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the pick.", min=0, max=ID_MAX)] = 0,
     within_m: Annotated[
         float,
         typer.Option("--within", help="An answer this close (m) to the truth is right.", min=0),

@@ -12,6 +12,7 @@ from geolocate import jsonio
 from geolocate.cli import deprecated
 from geolocate.cli.context import settings_of
 from geolocate.cli.options import (
+    ID_MAX,
     AsJson,
     Budget,
     Checks,
@@ -135,7 +136,10 @@ def evaluate(
     run_ids: Annotated[
         list[int] | None,
         typer.Argument(
-            help="With --compare: the ids of the runs (`--list` shows them).", show_default=False
+            help="With --compare: the ids of the runs (`--list` shows them).",
+            show_default=False,
+            min=1,
+            max=ID_MAX,
         ),
     ] = None,
     schemes: Annotated[

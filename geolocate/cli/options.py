@@ -14,6 +14,10 @@ import typer
 from geolocate.config import Settings
 from geolocate.query.searchers import SearchOptions
 
+# The catalogue's ids are PostgreSQL integers: a larger number is refused as a usage error
+# naming the option, rather than overflowing inside a query (NumericValueOutOfRange).
+ID_MAX = 2**31 - 1
+
 Collection = Annotated[
     str | None,
     typer.Option(

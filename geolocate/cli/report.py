@@ -8,7 +8,7 @@ from rich.console import Console
 
 from geolocate import jsonio
 from geolocate.cli.context import settings_of
-from geolocate.cli.options import AsJson
+from geolocate.cli.options import ID_MAX, AsJson
 from geolocate.database import open_catalogue
 from geolocate.evaluate.report import DEFAULT_EXAMPLES, write_report
 
@@ -18,7 +18,10 @@ out = Console(highlight=False, soft_wrap=True)
 def report(
     ctx: typer.Context,
     run: Annotated[
-        int, typer.Argument(metavar="RUN", help="Evaluation run id (`geolocate evaluate --list`).")
+        int,
+        typer.Argument(
+            metavar="RUN", help="Evaluation run id (`geolocate evaluate --list`).", max=ID_MAX
+        ),
     ],
     out_dir: Annotated[
         Path | None,
