@@ -4,7 +4,10 @@ Binary floating point prints ``8.222000000000001`` for a value computed as 8.222
 float leaving the program is rounded to 15 significant digits, the most a double holds
 exactly in decimal (DBL_DIG): the tails go, nothing a double really knew does (a 1e-15
 relative change; a script comparing with its own arithmetic compares within that). NaN
-and infinities, which ``json.dumps`` writes as invalid JSON, become ``null``.
+and infinities, which ``json.dumps`` writes as invalid JSON, become ``null``. A text with
+lone surrogates (a file name that is not UTF-8, as the OS layer hands it over) is written
+with its bytes as ``\\xNN``, as ingest stores such names: strict JSON readers refuse a
+lone ``\\udcNN`` escape.
 """
 
 import json
@@ -17,6 +20,8 @@ SIGNIFICANT_DIGITS = 15
 def clean(value: Any) -> Any:
     """``value`` with every float rounded (dicts, lists and tuples walked; tuples become
     lists, as JSON has them)."""
+    if isinstance(value, str):
+        return _text(value)
     if isinstance(value, float):
         if not math.isfinite(value):
             return None
@@ -26,6 +31,18 @@ def clean(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [clean(v) for v in value]
     return value
+
+
+def _text(value: str) -> str:
+    try:
+        value.encode("utf-8")
+        return value
+    except UnicodeEncodeError:
+        pass
+    try:  # the OS layer's escapes of undecodable bytes: back to the bytes, shown as \xNN
+        return value.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 def dumps(value: Any, **kwargs: Any) -> str:

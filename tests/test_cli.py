@@ -404,3 +404,62 @@ def test_numbers_past_the_catalogues_integers_are_usage_errors(args: list[str], 
     assert result.exit_code == 2, result.output
     assert f"Invalid value for {name}" in result.output
     assert "2147483647" in result.output and "Traceback" not in result.output
+
+
+@pytest.mark.parametrize(
+    ("name", "why"),
+    [
+        ("", "is empty"),
+        ("   ", "is blank"),
+        ("a\nb", "holds control or bidirectional characters"),
+        ("a\tb", "holds control or bidirectional characters"),
+        ("abc\u202edef", "holds control or bidirectional characters"),
+        (" lund", "starts or ends with white space"),
+    ],
+)
+def test_collection_names_a_person_cannot_read_back_are_refused(
+    db_url: URL, data_dir: Path, name: str, why: str, engine: Engine
+) -> None:
+    from photos import shared_data
+
+    args = ["ingest", str(shared_data() / "lund" / "images" / "01.jpg"), "-c", name]
+    result = runner.invoke(
+        app, ["--database-url", url_arg(db_url), "--data-dir", str(data_dir), *args]
+    )
+    assert result.exit_code == 2, result.output
+    assert result.output == (
+        f"error: collection name {name!a} {why}: give a name of visible characters, "
+        "e.g. lund-2024\n"
+    )
+    with engine.connect() as conn:  # nothing stored under it, not even a failure
+        assert conn.execute(text("SELECT count(*) FROM collections")).scalar_one() == 0
+        assert conn.execute(text("SELECT count(*) FROM ingest_failures")).scalar_one() == 0
+
+
+def test_deleting_an_unknown_collection_says_so_before_asking(db_url: URL, data_dir: Path) -> None:
+    result = runner.invoke(
+        app,
+        ["--database-url", url_arg(db_url), "--data-dir", str(data_dir), "collections",
+         "delete", "nosuch"],
+        input="",
+    )  # fmt: skip
+    assert result.exit_code == 1, result.output
+    assert result.output.startswith("error: collection 'nosuch' does not exist (there are no")
+    assert "delete collection" not in result.output  # never asked
+
+
+def test_a_prior_with_digit_grouping_is_not_read_as_another_number() -> None:
+    from geolocate.errors import ConfigError
+    from geolocate.query import prior
+
+    with pytest.raises(ConfigError, match=r"prior '1_0,13.2,100' is not of the form LAT,LON"):
+        prior.circle("1_0,13.2,100")
+
+
+def test_json_writes_a_non_utf8_file_name_as_its_bytes_not_a_lone_surrogate() -> None:
+    from geolocate import jsonio
+
+    name = os.fsdecode(b"zz\xe9.jpg")  # how the OS layer hands a Latin-1 name over
+    text_ = jsonio.dumps({"photo": name})
+    text_.encode("utf-8")  # strict: no lone surrogate left
+    assert json.loads(text_) == {"photo": "zz\\xe9.jpg"}

@@ -2,6 +2,7 @@
 
 import json
 import statistics
+import unicodedata
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -97,11 +98,33 @@ def image_counts(conn: DB, collection: Collection) -> dict[str, int]:
     return {k: int(v) for k, v in row._asdict().items()} if row else {}
 
 
+def check_name(name: str) -> None:
+    """ConfigError for a name a person could not read back or type: empty, blank, or with
+    control or bidirectional-override characters (U+202E shows text reversed). Nothing is
+    stripped silently: the name is refused and shown escaped."""
+    bad = [c for c in name if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")]
+    if not name.strip() or bad or name != name.strip():
+        why = (
+            "is empty"
+            if not name
+            else "is blank"
+            if not name.strip()
+            else "holds control or bidirectional characters"
+            if bad
+            else "starts or ends with white space"
+        )
+        raise ConfigError(
+            f"collection name {name!a} {why}: give a name of visible characters, "
+            "e.g. lund-2024"
+        )
+
+
 def get_or_create(
     conn: DB, name: str, srid: int | None, lonlats: Sequence[tuple[float, float]]
 ) -> tuple[Collection, bool]:
     """The named collection, created with ``srid`` or the UTM zone of the median position;
     and whether this call created it."""
+    check_name(name)
     found = find(conn, name)
     if found is not None:
         if srid is not None and srid != found.srid:

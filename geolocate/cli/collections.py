@@ -103,6 +103,8 @@ def delete(
     """
     settings = settings_of(ctx)
     engine = open_catalogue(settings)
+    with engine.connect() as conn:
+        collections.require(conn, name)  # an unknown name is told before anyone is asked
     if not yes:
         if as_json:
             raise ConfigError("--json needs --yes: there is no one to ask")

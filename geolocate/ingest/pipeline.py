@@ -57,6 +57,7 @@ def ingest(
     through the per-photo pipeline. A manifest with a role column gives its
     ``options.role`` rows (default ``db``); the summary counts the rows left out by role.
     """
+    collections.check_name(ws.collection)  # before any failure is stored under it
     tally = Tally()
     if not options.positions_only:
         entries = scan(sources, allow_outside=options.allow_outside, role=options.role, tally=tally)

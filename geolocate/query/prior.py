@@ -32,7 +32,8 @@ class Prior:
 def _numbers(text: str, count: int, form: str) -> list[float]:
     parts = [p.strip() for p in text.split(",")]
     try:
-        values = [float(p) for p in parts]
+        # float() reads "1_0" as 10 (Python's digit grouping): no one writes a prior so.
+        values = [float(p) for p in parts if "_" not in p]
     except ValueError:
         values = []
     if len(values) != count:
