@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import re
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
 from geolocate.cli import app
+from geolocate.errors import ConfigError
 from geolocate.evaluate import forecast
 from geolocate.evaluate.metrics import Hit, Outcome, coverage_curve, metres, precision_at, recall_at
 from geolocate.evaluate.runner import simulated_prior
@@ -188,6 +190,29 @@ def test_folder_of_photos_uses_exif_and_skips_photos_without_gps(tmp_path: Path)
     assert [c.photo.name for c in cases] == ["01.jpg", "02.jpg"]
     assert all(c.matches is None for c in cases)
     assert len(skipped) == 1 and skipped[0].reason == "no-gps" and "no_gps.jpg" in str(skipped[0])
+
+
+def test_names_that_are_not_utf8_and_fifos_are_refused_alone(tmp_path: Path) -> None:
+    """Ingest's rules: a photo whose name is not UTF-8 (which the run could not store) or
+    that is no regular file (a FIFO would block) is skipped with its reason; a manifest
+    that is not UTF-8 is one line naming its line."""
+    folder = tmp_path / "q"
+    copy_photos("lund", folder, ["01.jpg", "02.jpg"])
+    latin1 = folder / os.fsdecode(b"zz\xe9.jpg")
+    latin1.write_bytes((folder / "01.jpg").read_bytes())
+    os.mkfifo(folder / "pipe.jpg")
+    cases, skipped = load_queries(folder)
+    assert [c.photo.name for c in cases] == ["01.jpg", "02.jpg"]
+    assert sorted((s.reason, str(s)) for s in skipped) == [
+        ("file-name", f"{folder}/zz\\xe9.jpg: the file name is not UTF-8 text; rename it (e.g. "
+         "with convmv -f latin1 -t utf8) and evaluate again"),
+        ("not-a-file", f"{folder / 'pipe.jpg'}: is a named pipe (FIFO), not a photo file"),
+    ]  # fmt: skip
+    manifest = tmp_path / "m.csv"
+    manifest.write_bytes(b"path,lat,lon\nq/01.jpg,55.69816,13.19538\nq/zz\xe9.jpg,55.7,13.2\n")
+    with pytest.raises(ConfigError) as refused:
+        load_queries(manifest)
+    assert str(refused.value) == f"{manifest}:3: not UTF-8 text (save the manifest as UTF-8)"
 
 
 def test_bad_arguments_are_one_line_errors(engine: Engine, db_url: URL, tmp_path: Path) -> None:

@@ -114,8 +114,7 @@ def check_name(name: str) -> None:
             else "starts or ends with white space"
         )
         raise ConfigError(
-            f"collection name {name!a} {why}: give a name of visible characters, "
-            "e.g. lund-2024"
+            f"collection name {name!a} {why}: give a name of visible characters, e.g. lund-2024"
         )
 
 

@@ -16,8 +16,9 @@ from pathlib import Path
 from PIL import Image
 
 from geolocate.errors import ConfigError, InvalidOption, RejectedItem
+from geolocate.features.image import check_regular
 from geolocate.ingest.exif import check_position, gps_position
-from geolocate.ingest.sources import IMAGE_SUFFIXES, manifest_number
+from geolocate.ingest.sources import IMAGE_SUFFIXES, is_text, manifest_number, not_utf8, shown
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,26 @@ def load_queries(source: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
 
 
 def _from_csv(manifest: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
+    """Ingest's rules: a manifest that is not UTF-8 is one error naming its line."""
+    try:
+        return _read_csv(manifest)
+    except UnicodeDecodeError:
+        raise not_utf8(manifest) from None
+
+
+def _unnamed(photo: Path) -> RejectedItem | None:
+    """A photo whose name is not UTF-8 text cannot be stored with the run: refused alone."""
+    if is_text(str(photo)):
+        return None
+    name = shown(str(photo))
+    return RejectedItem(
+        "file-name",
+        f"{name}: the file name is not UTF-8 text; rename it (e.g. with convmv -f latin1 -t "
+        "utf8) and evaluate again",
+    )
+
+
+def _read_csv(manifest: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
     base = manifest.parent.resolve()
     cases: list[QueryCase] = []
     bad: list[RejectedItem] = []
@@ -74,6 +95,9 @@ def _from_csv(manifest: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
             if "matches" in header:
                 listed = (row.get("matches") or "").split(";")
                 matches = frozenset(os.path.normpath(base / m.strip()) for m in listed if m.strip())
+            if refused := _unnamed(base / name):
+                bad.append(refused)
+                continue
             cases.append(QueryCase(base / name, lat, lon, matches))
     return cases, bad
 
@@ -82,7 +106,11 @@ def _from_folder(folder: Path) -> tuple[list[QueryCase], list[RejectedItem]]:
     cases: list[QueryCase] = []
     bad: list[RejectedItem] = []
     for photo in sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES):
+        if refused := _unnamed(photo):
+            bad.append(refused)
+            continue
         try:
+            check_regular(photo)  # a FIFO named *.jpg would block the open for ever
             with Image.open(photo) as img:
                 position = gps_position(img, photo)
             cases.append(QueryCase(photo.resolve(), position.lat, position.lon))
