@@ -36,6 +36,12 @@ FILE_COLUMNS = (
     ("feature_shards", "path"),
     ("evaluation_runs", "out_dir"),
 )
+# A partition set's folder holds its partitions' indexes and its top tree; its rows name
+# only the parts, so the folder is named from the set (distributed.partitions.set_folder).
+SET_FOLDERS = (
+    "partition_sets",
+    "'indexes/collection-' || collection_id || '/partitions-' || id",
+)
 
 
 @dataclass(frozen=True)
@@ -99,6 +105,9 @@ def _files(conn: Connection, tables: dict[str, set[str]]) -> set[str]:
                     text(f'SELECT "{column}" FROM "{table}" WHERE "{column}" IS NOT NULL')
                 ).scalars()
             )
+    table, folder = SET_FOLDERS
+    if table in tables:
+        found.update(str(p) for p in conn.execute(text(f"SELECT {folder} FROM {table}")).scalars())
     return found
 
 

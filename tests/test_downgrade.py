@@ -60,6 +60,26 @@ def test_downgrade_that_drops_rows_is_refused_unless_yes(
     assert "empty" in cli(db_url, tmp_path, "db", "current").output
 
 
+def test_downgrade_below_the_partitions_removes_their_folders(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """Below 0007 the partition sets go; their folders (indexes and top tree) go with them."""
+    prepared(engine, db_url, tmp_path, "lund", n_max=100)
+    for placement in ("ikdt", "dkdt"):
+        built = cli(db_url, tmp_path, "index", "build", "-c", "lund", "--placement", placement,
+                    "--leaves", "2")  # fmt: skip
+        assert built.exit_code == 0, built.output
+    sets = sorted((tmp_path / "indexes").glob("collection-*/partitions-*"))
+    assert len(sets) == 2 and all(any(s.rglob("*.npy")) for s in sets)
+    done = cli(db_url, tmp_path, "db", "downgrade", "0005", "--yes")
+    assert done.exit_code == 0, done.output
+    assert "rows of partition_sets" in " ".join(done.output.split())
+    assert not any(s.exists() for s in sets), [p for s in sets for p in s.rglob("*")]
+    assert any((tmp_path / "indexes").glob("collection-*/cell-*")) or any(
+        (tmp_path / "indexes").rglob("flann.idx")
+    )  # the cells' indexes stay: their rows do
+
+
 def test_downgrade_that_drops_columns_of_kept_rows_names_them(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
