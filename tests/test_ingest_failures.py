@@ -104,3 +104,27 @@ def test_a_fifo_named_jpg_is_one_failure_and_the_ingest_finishes(
     assert failures(engine) == {
         str(folder / "02.jpg"): f"{folder / '02.jpg'}: is a named pipe (FIFO), not a photo file"
     }
+
+
+def test_a_manifest_row_with_an_overlong_path_fails_alone(
+    engine: Engine, db_url: URL, tmp_path: Path
+) -> None:
+    """A path component over 255 bytes (ENAMETOOLONG) or a 3,000-character path is that
+    row's failure; the other rows land."""
+    copy_photos("lund", tmp_path, ["01.jpg"])
+    long_name = "x" * 300 + ".jpg"
+    deep = "/".join(["d" * 200] * 15) + "/p.jpg"
+    manifest = tmp_path / "manifest.csv"
+    manifest.write_text(
+        "path,lat,lon\n01.jpg,55.69816,13.19538\n"
+        f"{long_name},55.69827,13.1951\n{deep},55.69827,13.1951\n"
+    )
+    result = cli(db_url, tmp_path / "data", "ingest", str(manifest), "-c", "m")
+    assert result.exit_code == EXIT_SOME_FAILED, result.output
+    assert "Traceback" not in result.output
+    assert stored(engine) == {str(tmp_path / "01.jpg")}
+    found = failures(engine)
+    assert found == {
+        str(tmp_path / long_name): f"{tmp_path / long_name}: cannot read (File name too long)",
+        str(tmp_path / deep): f"{tmp_path / deep}: file not found",
+    }

@@ -248,6 +248,14 @@ def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_pat
     assert len(lines) == 4 and sum("error" in line for line in lines) == 1
     pngs = sorted((tmp_path / "png").glob("*.png"))
     assert len(pngs) == 3 and all(p.stat().st_size > 10_000 for p in pngs)
+    # One photo with -o naming an existing folder: its PNG goes in it, as with --batch.
+    photo, _ = queries("lund")[3]
+    one = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "-o", str(tmp_path / "one"))
+    assert one.exit_code == 0 and (tmp_path / "one").is_file(), one.output  # a new file
+    (tmp_path / "folder").mkdir()
+    got = cli(db_url, tmp_path, "query", str(photo), "-c", "lund", "-o", str(tmp_path / "folder"))
+    assert got.exit_code == 0, got.output
+    assert (tmp_path / "folder" / f"{photo.stem}.png").stat().st_size > 10_000
 
 
 def test_pooled_verification_stops_early_without_changing_the_answer(

@@ -94,7 +94,7 @@ def query(
             "--output",
             "-o",
             help="Write a PNG of the query beside its best match with the RANSAC inliers "
-            "(with --batch: a folder, one PNG per photo).",
+            "(a folder, with --batch or when it exists: PHOTO-NAME.png in it).",
         ),
     ] = None,
     quiet: Quiet = False,
@@ -210,7 +210,8 @@ def _draw(
     if output is None or not result.ranked:
         return None
     best = result.ranked[0]
-    target = output / f"{path.stem}.png" if batch else output
+    # A folder given for one photo is used as --batch uses it (it was an IsADirectoryError).
+    target = output / f"{path.stem}.png" if batch or output.is_dir() else output
     truth = _exif_position(path)
     truth_m = None if truth is None else metres(truth[0], truth[1], best.place.lat, best.place.lon)
     save_matches(path, result.query_xy, Path(best.place.path), best.match, target,

@@ -59,7 +59,7 @@ def scan_item(
         else None
     )
     try:
-        if not path.exists() and not path.is_symlink():
+        if not _there(path):
             if manifest_position is not None and not need_file:
                 return Scanned(item.path, None, manifest_position, None, None)
             raise RejectedItem("missing", f"{path}: file not found")
@@ -78,6 +78,18 @@ def scan_item(
         return Scanned(item.path, digest, position, width, height, drone)
     except RejectedItem as exc:
         return Failed(item.path, exc)
+
+
+def _there(path: Path) -> bool:
+    """Whether anything (a broken link too) is at ``path``; a name the OS refuses (a
+    component over 255 bytes, a path past PATH_MAX) is this item's failure, not the run's."""
+    try:
+        path.lstat()
+    except (FileNotFoundError, NotADirectoryError):
+        return False
+    except OSError as exc:
+        raise RejectedItem("unreadable", f"{path}: cannot read ({exc.strerror or exc})") from None
+    return True
 
 
 def extract_item(scanned: Scanned, options: ExtractOptions) -> Extracted | Failed:

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from geolocate.errors import ConfigError
 from geolocate.features.image import load_gray
 from geolocate.query.match import ImageMatch
 
@@ -85,9 +86,16 @@ def draw_pairs(
     _label(canvas, f"query: {query_photo.name}", 0, band + left.shape[0], scale)
     label = match_label or f"match: {db_photo.name}"
     _label(canvas, label, left.shape[1], band + right.shape[0], scale)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), canvas):
-        raise OSError(f"cannot write {out}")
+    ok, png = cv2.imencode(".png", canvas)  # PNG whatever the name ends in (imwrite guesses)
+    assert ok, "OpenCV could not encode a PNG"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_bytes(png.tobytes())
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot write the drawing {out}: {exc.strerror or exc}; choose a writable file or "
+            "folder"
+        ) from None
     return out
 
 
