@@ -10,6 +10,7 @@ folders in it are made 0700 whatever their mode, so their files are private eith
 
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 from geolocate.errors import DataDirError
@@ -45,4 +46,20 @@ def prepare(data_dir: Path, *, server_group: str | None = None) -> None:
         raise DataDirError(
             f"data dir {data_dir} is not writable ({exc.strerror or exc}): choose another "
             "with --data-dir or GEOLOCATE_DATA_DIR"
+        ) from None
+
+
+def check_writable(folder: Path) -> None:
+    """DataDirError unless a file can be made in ``folder`` (created if missing): a job that
+    writes finds out before it stores anything (a read-only data folder left an empty
+    collection behind)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, probe = tempfile.mkstemp(dir=folder, prefix=".write-probe-")
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as exc:
+        raise DataDirError(
+            f"{folder} is not writable ({exc.strerror or exc}): make room or make it writable, "
+            "or choose another data folder with --data-dir or GEOLOCATE_DATA_DIR"
         ) from None

@@ -23,6 +23,7 @@ app = typer.Typer(
     no_args_is_help=True,
 )
 out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 @app.command("list")
@@ -119,6 +120,11 @@ def delete(
     out.print(f"deleted collection {name!r}")
     out.print(f"rows: {rows or 'none'}")
     out.print(f"files: {files or 'none'} ({removed.bytes / 2**20:,.1f} MiB)")
+    for folder in removed.left:
+        err.print(
+            f"warning: {folder} could not be removed (a read-only or busy filesystem?): no "
+            "row points to it any more; remove it by hand"
+        )
 
 
 def _count(n: int, many: str) -> str:

@@ -6,6 +6,7 @@ the step to run (``cells build``). Here, where the command line is known, the fi
 becomes the flag the user typed (``--n-max``) and the step the command to run.
 """
 
+import errno
 from typing import Any
 
 import psycopg
@@ -49,6 +50,15 @@ class Group(TyperGroup):
                 raise
             _error(f"the database connection was lost: {reason}; re-run the command, it resumes")
             raise typer.Exit(1) from None
+        except OSError as exc:
+            # A full, read-only or forbidden filesystem: the file and the remedy, not a
+            # traceback (what a stage committed before stays committed).
+            advice = _FILESYSTEM.get(exc.errno or 0)
+            if advice is None:
+                raise
+            where = f"{exc.filename}: " if exc.filename else ""
+            _error(f"{where}{exc.strerror}: {advice}, then re-run the command")
+            raise typer.Exit(1) from None
         except UsageError as exc:  # a bad option value: one line too, exit code 2
             if isinstance(exc, NoArgsIsHelpError):
                 raise
@@ -56,6 +66,14 @@ class Group(TyperGroup):
             line = exc.format_message().replace("Value error, ", "").rstrip(".")
             _error(f"{line} (`{where} -h` lists the options)")
             raise typer.Exit(exc.exit_code) from None
+
+
+_FILESYSTEM = {
+    errno.ENOSPC: "free space on that filesystem (or choose another --data-dir)",
+    errno.EDQUOT: "free space within your quota (or choose another --data-dir)",
+    errno.EROFS: "the filesystem is mounted read-only: choose a writable --data-dir",
+    errno.EACCES: "you may not write there: fix its permissions or choose another --data-dir",
+}
 
 
 def _error(line: str) -> None:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geolocate import npyfile
 from geolocate.hashing import sha256_hex
 from geolocate.index.flann import CorruptIndex
 
@@ -155,7 +156,7 @@ def save(tree: TopTree, folder: Path) -> tuple[Path, str]:
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder / f"toptree.{uuid.uuid4().hex[:8]}.tmp"
     with open(tmp, "wb") as handle:
-        np.save(handle, tree.nodes, allow_pickle=False)
+        npyfile.save(handle, tree.nodes, tmp)
         handle.flush()
         os.fsync(handle.fileno())
     digest = sha256_hex(tmp)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geolocate import npyfile
 from geolocate.errors import GeolocateError
 from geolocate.features.sift import FEATURE_DTYPE
 from geolocate.hashing import sha256_hex
@@ -46,10 +47,14 @@ def write_shard(data_dir: Path, collection_id: int, features: np.ndarray) -> Wri
     folder.mkdir(parents=True, exist_ok=True)
     final = folder / f"{uuid.uuid4().hex}.npy"
     tmp = final.with_suffix(".npy.tmp")
-    with open(tmp, "wb") as handle:
-        np.save(handle, features, allow_pickle=False)
-        handle.flush()
-        os.fsync(handle.fileno())
+    try:
+        with open(tmp, "wb") as handle:
+            npyfile.save(handle, features, tmp)
+            handle.flush()
+            os.fsync(handle.fileno())
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a half-written shard is nobody's: leave none
+        raise
     digest = sha256_hex(tmp)
     n_bytes = tmp.stat().st_size
     os.replace(tmp, final)

@@ -35,10 +35,11 @@ class Removed:
     rows: dict[str, int] = field(default_factory=dict)
     files: dict[str, int] = field(default_factory=dict)
     bytes: int = 0
+    left: list[str] = field(default_factory=list)  # folders the filesystem kept (read-only?)
 
     def as_dict(self) -> dict[str, Any]:
         return {"collection": self.collection, "rows": self.rows, "files": self.files,
-                "bytes": self.bytes}  # fmt: skip
+                "bytes": self.bytes, "left": self.left}  # fmt: skip
 
 
 def delete_collection(engine: Engine, data_dir: Path, name: str) -> Removed:
@@ -54,20 +55,15 @@ def delete_collection(engine: Engine, data_dir: Path, name: str) -> Removed:
     removed = Removed(name)
     with _locked(engine, col, found.cell_ids), engine.begin() as conn:
         removed.rows = collections.delete(conn, col)
-    shards = shard_folder(data_dir, col.id)
-    removed.files["feature shards"] = _count(shards, "*.npy")
-    removed.bytes += _remove(shards)
-    indexes = index_folder(data_dir, col.id)
-    removed.files["index folders"] = _count(indexes, "*")
-    removed.bytes += _remove(indexes)
+    removed.files["feature shards"] = _remove(removed, shard_folder(data_dir, col.id), "*.npy")
+    removed.files["index folders"] = _remove(removed, index_folder(data_dir, col.id), "*")
     runs = 0
     for folder in found.run_dirs:
         path = Path(folder) if Path(folder).is_absolute() else data_dir / folder
         # Only the default run folders inside the data folder: one the user chose may hold
         # other files of theirs.
         if path.resolve().is_relative_to((data_dir / "evaluations").resolve()) and path.is_dir():
-            removed.bytes += _remove(path)
-            runs += 1
+            runs += _remove(removed, path, ".")
     removed.files["evaluation folders"] = runs
     return removed
 
@@ -96,14 +92,16 @@ def _forget_failures(engine: Engine, name: str) -> int:
         return collections.forget_failures(conn, name)
 
 
-def _count(folder: Path, pattern: str) -> int:
-    return sum(1 for _ in folder.glob(pattern)) if folder.is_dir() else 0
-
-
-def _remove(folder: Path) -> int:
-    """Delete a folder tree; the bytes it held."""
+def _remove(removed: Removed, folder: Path, pattern: str) -> int:
+    """Delete a folder tree; how many of its ``pattern`` entries are really gone after it
+    (a read-only or busy filesystem keeps some: they are listed in ``removed.left``, and
+    the bytes count only files that went)."""
     if not folder.is_dir():
         return 0
-    size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+    entries = list(folder.glob(pattern))
+    files = {p: p.stat().st_size for p in folder.rglob("*") if p.is_file()}
     shutil.rmtree(folder, ignore_errors=True)
-    return size
+    removed.bytes += sum(size for p, size in files.items() if not p.exists())
+    if folder.exists():
+        removed.left.append(str(folder))
+    return sum(1 for p in entries if not p.exists())

@@ -25,6 +25,7 @@ import pyflann
 from numpy.ctypeslib import ndpointer
 from pyflann.bindings import flann_ctypes
 
+from geolocate import npyfile
 from geolocate.errors import InvalidOption
 from geolocate.index.folder import (  # the entry points, where they always were
     LAYOUT,
@@ -160,7 +161,7 @@ def versions() -> dict[str, str]:
 
 
 def write(folder: Path, desc: np.ndarray, params: IndexParams) -> dict[str, Any]:
-    np.save(folder / "desc.npy", desc, allow_pickle=False)
+    npyfile.save(folder / "desc.npy", desc)
     build = _BuildParams(
         algorithm=_KDTREE,
         checks=32,

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from geolocate import npyfile
 from geolocate.errors import ConfigError, GeolocateError
 from geolocate.hashing import sha256_hex
 from geolocate.index import rows as row_codec
@@ -141,8 +142,8 @@ def build(
     tmp = final.with_name(final.name + ".tmp")
     tmp.mkdir()
     try:
-        np.save(tmp / "rows.npy", stored, allow_pickle=False)
-        np.save(tmp / "runs.npy", runs, allow_pickle=False)
+        npyfile.save(tmp / "rows.npy", stored)
+        npyfile.save(tmp / "runs.npy", runs)
         built = backend.write(tmp, np.ascontiguousarray(desc), params)
         files = {}
         for fname in ("rows.npy", "runs.npy", *backend.FILES):

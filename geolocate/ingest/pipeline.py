@@ -17,6 +17,7 @@ from typing import TypeVar
 
 from sqlalchemy import Engine
 
+from geolocate import datadir
 from geolocate.catalogue import collections
 from geolocate.catalogue.collections import Collection
 from geolocate.errors import RejectedItem
@@ -58,6 +59,8 @@ def ingest(
     ``options.role`` rows (default ``db``); the summary counts the rows left out by role.
     """
     collections.check_name(ws.collection)  # before any failure is stored under it
+    if not options.positions_only:
+        datadir.check_writable(ws.data_dir / "features")  # before a collection is created
     tally = Tally()
     if not options.positions_only:
         entries = scan(sources, allow_outside=options.allow_outside, role=options.role, tally=tally)
