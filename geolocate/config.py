@@ -46,8 +46,13 @@ class Settings(BaseSettings):
     dask_scheduler: str | None = Field(
         default=None,
         description="Run batch jobs on Dask: local:N (a LocalCluster of N one-thread worker "
-        "processes), tcp://HOST:PORT (a running scheduler), or cluster (the one "
+        "processes), tls://HOST:PORT or tcp://HOST:PORT (a running scheduler), or cluster (the one "
         "`geolocate cluster start` recorded in the data folder). Unset: the local process pool.",
+    )
+    dask_insecure: bool = Field(
+        default=False,
+        description="Allow a plain tcp:// Dask scheduler on another host (the CLI's "
+        "--insecure): anyone who reaches it can run code on its workers.",
     )
     dask_connect_timeout_s: float = Field(
         default=10.0, gt=0, description="Seconds to wait for a Dask scheduler to answer."

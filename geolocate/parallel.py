@@ -12,6 +12,8 @@ from typing import Any, TypeVar
 
 import cv2
 
+from geolocate import credentials
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -25,8 +27,10 @@ def workers_or_all(n: int) -> int:
 _parent: tuple[int, int | None] | None = None
 
 
-def init_worker(parent_pid: int | None = None) -> None:
+def init_worker(parent_pid: int | None = None, urls: dict[str, str] | None = None) -> None:
     cv2.setNumThreads(1)  # parallelism comes from processes; threads would oversubscribe
+    if urls:  # the database passwords the job holds, for tasks whose URLs carry none
+        credentials.remember(urls)
     if parent_pid is not None:
         watch_parent(parent_pid)
 
@@ -96,7 +100,7 @@ class Pool:
                 self.workers,
                 mp_context=multiprocessing.get_context("forkserver"),
                 initializer=init_worker,
-                initargs=(os.getpid(),),
+                initargs=(os.getpid(), credentials.known()),
             )
         return self
 

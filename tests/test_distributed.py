@@ -21,9 +21,11 @@ from photos import shared_data
 from sqlalchemy import Engine, text
 
 from geolocate.distributed.executor import open_executor
+from geolocate.distributed.record import tls_dir
 from geolocate.distributed.roots import cell_refs, open_set, search_cells, search_visits
 from geolocate.distributed.search import search_all
 from geolocate.distributed.site import Site, make_site
+from geolocate.distributed.tls import client_security
 from geolocate.distributed.worker import resident_report
 from geolocate.errors import WorkerSetupError
 from geolocate.features.image import load_gray
@@ -262,7 +264,7 @@ def test_a_worker_that_cannot_see_the_data_or_the_database(scheduler: str, tmp_p
         open_executor(scheduler, 1, Site(site.data_dir, "f" * 32)),
     ):
         pass
-    far = Site(site.data_dir, site.data_id, "postgresql://geo:s3cret@127.0.0.1:9/geolocate")
+    far = make_site(site.path, "postgresql://geo:s3cret@127.0.0.1:9/geolocate")
     with (
         pytest.raises(
             WorkerSetupError, match=worker_re + " cannot reach the database at 127.0.0.1:9"
@@ -318,7 +320,7 @@ def test_cluster_start_status_stop_with_resident_indexes(lund) -> None:  # type:
     assert started.exit_code == 0, started.output
     record = json.loads(started.stdout)
     try:
-        assert record["address"].startswith("tcp://127.0.0.1:") and record["n_workers"] == 2
+        assert record["address"].startswith("tls://127.0.0.1:") and record["n_workers"] == 2
         again = cli(url, data, "cluster", "start", "-j", "2")
         assert again.exit_code == 1 and "already running at " + record["address"] in again.stderr
         built = build(lund, "--placement", "ikdt", "--leaves", "3", "--scheduler", "cluster")
@@ -371,7 +373,9 @@ def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund, monkeypatch) 
     url, data, _engine = lund
     record = local_cluster.start(data, 1)
     try:
-        client = Client(record.address, set_as_default=False)
+        client = Client(
+            record.address, set_as_default=False, security=client_security(tls_dir(data))
+        )
         outcome: dict[str, object] = {}
 
         def run() -> None:

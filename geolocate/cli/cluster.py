@@ -1,9 +1,11 @@
-"""`geolocate cluster start|status|stop`: a local Dask cluster that outlives the command.
+"""`geolocate cluster start|status|stop|certs`: a local Dask cluster that outlives the
+command, and certificates for one across machines.
 
 Dask is imported inside the commands: every other command starts without it.
 """
 
 import json
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -11,13 +13,13 @@ from rich.console import Console
 from rich.table import Table
 
 from geolocate.cli.context import settings_of
-from geolocate.cli.options import Scheduler
+from geolocate.cli.options import Insecure, Scheduler, dask_settings
 
 out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 app = typer.Typer(
-    help="A local Dask cluster for batch jobs and resident indexes.\n\n"
+    help="A local Dask cluster for batch jobs and resident indexes (TLS, on 127.0.0.1).\n\n"
     "Example: geolocate cluster start -j 2 && geolocate index build -c lund --scheduler cluster",
     no_args_is_help=True,
 )
@@ -27,7 +29,6 @@ app = typer.Typer(
 def start(
     ctx: typer.Context,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.", min=1)] = 2,
-    host: Annotated[str, typer.Option("--host", help="Address to listen on.")] = "127.0.0.1",
     port: Annotated[int, typer.Option("--port", help="Scheduler port (0: any free).")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
@@ -35,7 +36,10 @@ def start(
 
     Prints the scheduler's address (stdout). Commands use the cluster with --scheduler
     cluster (or the address, or GEOLOCATE_DASK_SCHEDULER); it is never used implicitly.
-    Pids and logs are in <data folder>/cluster/.
+    Every process listens on 127.0.0.1 only and speaks TLS with certificates made for this
+    start (<data folder>/cluster/tls, keys 0600); the database URL reaches the workers in
+    their environment, never in a task. Pids and logs are in <data folder>/cluster/.
+    For a cluster across machines see `geolocate cluster certs`.
 
     Example: geolocate cluster start -j 2 --json
     """
@@ -43,7 +47,11 @@ def start(
 
     settings = settings_of(ctx)
     record = local_cluster.start(
-        settings.data_dir, workers, host=host, port=port, cache_mb=settings.worker_cache_mb
+        settings.data_dir,
+        workers,
+        port=port,
+        cache_mb=settings.worker_cache_mb,
+        database_url=settings.database_url,
     )
     if as_json:
         typer.echo(json.dumps(record.__dict__))
@@ -59,6 +67,7 @@ def start(
 def status(
     ctx: typer.Context,
     scheduler: Scheduler = None,
+    insecure: Insecure = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """List the workers and, per worker, the indexes it holds resident and their bytes.
@@ -68,9 +77,9 @@ def status(
     Example: geolocate cluster status --json
     """
     from geolocate.distributed import cluster as local_cluster
-    from geolocate.distributed.dask_engine import parse_scheduler
+    from geolocate.distributed.address import client_security, parse_scheduler
 
-    settings = settings_of(ctx)
+    settings = dask_settings(settings_of(ctx), scheduler, insecure)
     spec = scheduler or settings.dask_scheduler or "cluster"
     kind, value = parse_scheduler(spec)
     if kind == "local":
@@ -78,7 +87,8 @@ def status(
             "status needs a running cluster, not local:N", param_hint="--scheduler"
         )
     address = local_cluster.recorded_address(settings.data_dir) if kind == "cluster" else str(value)
-    report = local_cluster.status(address, settings.dask_connect_timeout_s)
+    security = client_security(address, settings.data_dir, settings.dask_insecure)
+    report = local_cluster.status(address, settings.dask_connect_timeout_s, security)
     if as_json:
         typer.echo(json.dumps(report))
         return
@@ -101,10 +111,55 @@ def stop(ctx: typer.Context) -> None:
     from geolocate.distributed import cluster as local_cluster
 
     settings = settings_of(ctx)
-    record = local_cluster.stop(settings.data_dir)
-    if record is None:
+    stopped = local_cluster.stop(settings.data_dir)
+    if stopped is None:
         err.print(f"no cluster was started from {settings.data_dir}")
         return
+    pids = ", ".join(map(str, stopped.pids)) or "none found"
+    if stopped.record is None:
+        err.print(f"the cluster record was damaged: ended its processes (pids {pids}), removed it")
+        return
+    err.print(f"stopped the cluster at {stopped.record.address} (pids {pids})")
+
+
+@app.command("certs")
+def certs(
+    folder: Annotated[
+        Path, typer.Argument(help="Folder to write into (created; made 0700).", show_default=False)
+    ],
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace credentials already in the folder.")
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Make a CA and certificates for a Dask cluster across machines (mutual TLS).
+
+    Writes ca.pem (every process needs it), ca.key (keep it: it signs more), and
+    scheduler/worker/client .pem + .key (keys 0600). Copy ca.pem and a role's pair to each
+    machine; start them as the README's "The cluster's security model" shows, and point
+    clients at them with DASK_DISTRIBUTED__COMM__TLS__CA_FILE, ..._CLIENT__CERT and
+    ..._CLIENT__KEY (printed on stderr).
+
+    Example: geolocate cluster certs /etc/geolocate/dask-tls
+    """
+    from geolocate.distributed import tls
+    from geolocate.errors import ConfigError
+
+    folder = folder.expanduser().absolute()
+    if (folder / "ca.pem").exists() and not force:
+        raise ConfigError(
+            f"{folder} already holds credentials (ca.pem): give another folder, or --force to "
+            "replace them (every machine then needs the new ones)"
+        )
+    made = tls.make_credentials(folder)
+    files = {role: {"cert": str(f.cert), "key": str(f.key)} for role, f in made.items()}
+    if as_json:
+        typer.echo(json.dumps({"ca": str(folder / "ca.pem"), "roles": files}))
+    else:
+        typer.echo(str(folder))
+    client = made["client"]
     err.print(
-        f"stopped the cluster at {record.address} (pids {', '.join(map(str, record.pids()))})"
+        f"for clients: export DASK_DISTRIBUTED__COMM__TLS__CA_FILE={client.ca} "
+        f"DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT={client.cert} "
+        f"DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY={client.key}"
     )

@@ -17,6 +17,7 @@ from geolocate.cli.options import (
     Checks,
     Collection,
     DistanceThreshold,
+    Insecure,
     Leaves,
     MaxDist,
     MemoryBudget,
@@ -27,6 +28,7 @@ from geolocate.cli.options import (
     Scheduler,
     SearchPlacement,
     Verbose,
+    dask_settings,
     search_options,
 )
 from geolocate.cli.progress import Reporter
@@ -156,6 +158,7 @@ def evaluate(
     budget: Budget = None,
     st: DistanceThreshold = DEFAULT_ST,
     scheduler: Scheduler = None,
+    insecure: Insecure = False,
 ) -> None:
     """Measure localization on queries whose positions are known.
 
@@ -183,7 +186,7 @@ def evaluate(
     --scheduler the searches run on a Dask cluster, and each of the --workers query
     processes is a root with its own connection to it.
     """
-    settings = settings_of(ctx)
+    settings = dask_settings(settings_of(ctx), scheduler, insecure)
     if list_runs or compare or run_ids:
         engine = open_catalogue(settings)
         if list_runs:

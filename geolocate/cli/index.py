@@ -10,7 +10,16 @@ from geolocate import jsonio
 from geolocate.catalogue import cellsets, collections
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
-from geolocate.cli.options import AsJson, Collection, Quiet, Scheduler, Verbose, Workers
+from geolocate.cli.options import (
+    AsJson,
+    Collection,
+    Insecure,
+    Quiet,
+    Scheduler,
+    Verbose,
+    Workers,
+    dask_settings,
+)
 from geolocate.cli.partitions import build_partitions, say_retries
 from geolocate.cli.progress import Reporter
 from geolocate.distributed.executor import executor_for
@@ -83,6 +92,7 @@ def build(
         bool, typer.Option("--fresh", help="ikdt/dkdt: a new set even if one is built.")
     ] = False,
     scheduler: Scheduler = None,
+    insecure: Insecure = False,
 ) -> None:
     """Build the index of every cell whose index is missing, stale or damaged.
 
@@ -100,7 +110,7 @@ def build(
 
     Example: geolocate index build -c lund --placement dkdt --leaves 8 --scheduler local:2
     """
-    settings = settings_of(ctx)
+    settings = dask_settings(settings_of(ctx), scheduler, insecure)
     ws = Workspace.open(settings, collection)
     if placement not in ("cells", "ikdt", "dkdt"):
         raise ConfigError(f"--placement {placement!r}: expected cells, ikdt or dkdt")

@@ -61,9 +61,18 @@ Scheduler = Annotated[
     typer.Option(
         "--scheduler",
         help="Run on Dask: local:N (a LocalCluster of N one-thread workers), "
-        "tcp://HOST:PORT, or cluster (the one `geolocate cluster start` runs). "
+        "tls://HOST:PORT, tcp://HOST:PORT (loopback, or with --insecure), or cluster (the "
+        "one `geolocate cluster start` runs). "
         "Default: GEOLOCATE_DASK_SCHEDULER, else the local process pool.",
         show_default=False,
+    ),
+]
+Insecure = Annotated[
+    bool,
+    typer.Option(
+        "--insecure",
+        help="Allow a plain tcp:// scheduler on another host: anyone who reaches it can run "
+        "code on its workers and read the tasks (prefer tls://).",
     ),
 ]
 Workers = Annotated[int, typer.Option("--workers", "-j", help="Processes (0: all cores).", min=0)]
@@ -124,6 +133,21 @@ DistanceThreshold = Annotated[
 ]
 
 
+def dask_settings(settings: Settings, scheduler: str | None, insecure: bool) -> Settings:
+    """The settings with --insecure applied; the one-line warning when it lets plain TCP to
+    another host through."""
+    if not insecure:
+        return settings
+    from geolocate.distributed.address import insecure_warning, parse_scheduler, plain_remote
+
+    spec = scheduler if scheduler is not None else settings.dask_scheduler
+    if spec is not None:
+        kind, value = parse_scheduler(spec)
+        if kind == "address" and plain_remote(str(value)):
+            typer.echo(insecure_warning(str(value)), err=True)
+    return settings.model_copy(update={"dask_insecure": True})
+
+
 def search_options(
     settings: Settings,
     placement: Placement,
@@ -142,4 +166,5 @@ def search_options(
         st,
         settings.dask_connect_timeout_s,
         settings.worker_cache_mb << 20,
+        settings.dask_insecure,
     )

@@ -15,6 +15,7 @@ from geolocate.cli.options import (
     Checks,
     Collection,
     DistanceThreshold,
+    Insecure,
     Leaves,
     MaxDist,
     MemoryBudget,
@@ -25,6 +26,7 @@ from geolocate.cli.options import (
     Scheduler,
     SearchPlacement,
     Verbose,
+    dask_settings,
     search_options,
 )
 from geolocate.cli.progress import Reporter
@@ -103,6 +105,7 @@ def query(
     budget: Budget = None,
     st: DistanceThreshold = DEFAULT_ST,
     scheduler: Scheduler = None,
+    insecure: Insecure = False,
 ) -> None:
     """Localize a photo: where was it taken?
 
@@ -129,7 +132,7 @@ def query(
     to the answers only; --scheduler searches on a Dask cluster, where indexes stay
     resident between queries.
     """
-    settings = settings_of(ctx)
+    settings = dask_settings(settings_of(ctx), scheduler, insecure)
     given = [p for p in (prior, prior_bbox, prior_geojson, prior_exif) if p is not None]
     if len(given) > 1:
         raise ConfigError(

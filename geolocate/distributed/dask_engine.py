@@ -17,43 +17,24 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from distributed import Client, LocalCluster, as_completed
+from distributed.security import Security
 
+from geolocate import credentials
+from geolocate.distributed.address import client_security, parse_scheduler
 from geolocate.distributed.executor import Retry
 from geolocate.distributed.site import Site, check_site
 from geolocate.distributed.worker import PLUGIN_NAME, GeolocatePlugin
-from geolocate.errors import ClusterError, ConfigError, SchedulerUnreachable, WorkerSetupError
+from geolocate.errors import ClusterError, SchedulerUnreachable, WorkerSetupError
 
 T = TypeVar("T")
 R = TypeVar("R")
 DEFAULT_CACHE_BYTES = 4096 << 20
 
 
-def parse_scheduler(spec: str) -> tuple[str, int | str]:
-    """('local', N) | ('address', 'tcp://...') | ('cluster', '') from a --scheduler value."""
-    if spec.startswith("local:"):
-        try:
-            n = int(spec.split(":", 1)[1])
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise ConfigError(f"--scheduler {spec!r}: expected local:N with N >= 1 workers")
-        return "local", n
-    if spec == "cluster":
-        return "cluster", ""
-    if "://" in spec:
-        return "address", spec
-    if ":" in spec:  # host:port
-        return "address", f"tcp://{spec}"
-    raise ConfigError(
-        f"--scheduler {spec!r}: expected local:N, tcp://HOST:PORT, or cluster "
-        "(the one `geolocate cluster start` runs)"
-    )
-
-
-def connect(address: str, timeout_s: float) -> Client:
+def connect(address: str, timeout_s: float, security: Security | None = None) -> Client:
     """A client on a running scheduler, or one SchedulerUnreachable naming the address."""
     try:
-        return Client(address, timeout=timeout_s, set_as_default=False)
+        return Client(address, timeout=timeout_s, set_as_default=False, security=security)
     except (OSError, TimeoutError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise SchedulerUnreachable(
@@ -175,6 +156,22 @@ class DaskExecutor:
                             self.retries.append(retry)
 
 
+def local_cluster(n_workers: int, site: Site) -> LocalCluster:
+    """``local:N``: every socket on 127.0.0.1, TLS with credentials that exist only in this
+    process's memory (and its workers'), the database password in the workers' environment."""
+    full = credentials.known().get(site.database_url or "")
+    return LocalCluster(
+        n_workers=n_workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",  # ":0" would listen on every interface
+        security=Security.temporary(),
+        env={"GEOLOCATE_DATABASE_URL": full} if full else None,
+        silence_logs=logging.ERROR,
+    )
+
+
 @contextmanager
 def dask_executor(
     spec: str,
@@ -182,17 +179,14 @@ def dask_executor(
     need_database: bool,
     timeout_s: float,
     cache_bytes: int = DEFAULT_CACHE_BYTES,
+    *,
+    insecure: bool = False,
 ) -> Iterator[DaskExecutor]:
+    """The Dask engine ``spec`` names; ``insecure`` allows plain TCP to another host."""
     kind, value = parse_scheduler(spec)
     cluster: LocalCluster | None = None
     if kind == "local":
-        cluster = LocalCluster(
-            n_workers=int(value),
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",  # any free port: 8787 may be another user's dashboard
-            silence_logs=logging.ERROR,
-        )
+        cluster = local_cluster(int(value), site)
         address = str(cluster.scheduler_address)
         description = f"Dask LocalCluster ({value} workers, {address})"
     elif kind == "cluster":
@@ -203,8 +197,13 @@ def dask_executor(
     else:
         address = str(value)
         description = f"Dask scheduler {address}"
+    security = client_security(address, site.path, insecure) if cluster is None else None
     try:
-        client = Client(cluster, set_as_default=False) if cluster else connect(address, timeout_s)
+        client = (
+            Client(cluster, set_as_default=False)
+            if cluster
+            else connect(address, timeout_s, security)
+        )
         try:
             prepare(client, site, need_database, timeout_s, cache_bytes)
             yield DaskExecutor(client, address, description)

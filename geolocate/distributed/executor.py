@@ -96,12 +96,14 @@ def open_executor(
     need_database: bool = False,
     connect_timeout_s: float = 10.0,
     worker_cache_bytes: int = 4096 << 20,
+    insecure: bool = False,
 ) -> Iterator[Executor]:
     """The engine ``scheduler`` names (None: the local pool of ``workers`` processes).
 
     On Dask every worker is first checked to see ``site`` (its data folder, and the
     database when ``need_database``): a worker that cannot is one clear error, up front.
     Workers without their own plugin (``--preload``) get one with ``worker_cache_bytes``.
+    ``insecure``: allow a plain ``tcp://`` scheduler on another host (see address.py).
     """
     if scheduler is None:
         with Pool(workers) as pool:
@@ -111,7 +113,7 @@ def open_executor(
     from geolocate.distributed.dask_engine import dask_executor
 
     with dask_executor(
-        scheduler, site, need_database, connect_timeout_s, worker_cache_bytes
+        scheduler, site, need_database, connect_timeout_s, worker_cache_bytes, insecure=insecure
     ) as executor:
         yield executor
 
@@ -131,4 +133,5 @@ def executor_for(
         need_database=need_db,
         connect_timeout_s=settings.dask_connect_timeout_s,
         worker_cache_bytes=settings.worker_cache_mb << 20,
+        insecure=settings.dask_insecure,
     )

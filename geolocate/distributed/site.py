@@ -3,7 +3,9 @@
 A worker on another machine sees the data folder only through shared storage mounted at the
 same path. An empty local folder at that path would look fine and silently miss every
 file, so each data folder carries an identity file and a worker checks that it reads the
-same identity as the client. Problems surface as one :class:`WorkerSetupError` naming the
+same identity as the client. The site carries the database URL without its password: each
+process finds the password in its own memory or environment (see geolocate.credentials).
+Problems surface as one :class:`WorkerSetupError` naming the
 worker and the path or database (never its password), instead of a task that hangs or
 fails later with a missing file.
 """
@@ -14,7 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sqlalchemy import text
+from sqlalchemy.engine import URL
 
+from geolocate import credentials
 from geolocate.database import describe, make_engine, parse_url
 from geolocate.errors import WorkerSetupError
 
@@ -27,7 +31,11 @@ class Site:
 
     data_dir: str
     data_id: str
-    database_url: str | None = None  # only tasks that read the catalogue need it
+    database_url: str | None = None  # without its password; only tasks that read the catalogue
+
+    def __post_init__(self) -> None:
+        if self.database_url is not None and credentials.has_password(self.database_url):
+            raise ValueError("a Site travels with tasks: give its URL without the password")
 
     @property
     def path(self) -> Path:
@@ -48,7 +56,15 @@ def data_folder_id(data_dir: Path) -> str:
 
 
 def make_site(data_dir: Path, database_url: str | None = None) -> Site:
-    return Site(str(data_dir), data_folder_id(data_dir), database_url)
+    """The site of ``data_dir``; the URL's password stays in this process."""
+    url = credentials.public(database_url) if database_url is not None else None
+    return Site(str(data_dir), data_folder_id(data_dir), url)
+
+
+def site_database(site: Site) -> URL:
+    """The site's database as this process connects to it (its own password put back)."""
+    assert site.database_url is not None
+    return parse_url(credentials.resolve(site.database_url, site.path))
 
 
 def check_site(site: Site, worker: str, need_database: bool) -> None:
@@ -73,7 +89,7 @@ def check_site(site: Site, worker: str, need_database: bool) -> None:
             f"expected {site.data_id[:8]}): mount the client's shared data folder there"
         )
     if need_database and site.database_url is not None:
-        url = parse_url(site.database_url)
+        url = site_database(site)
         engine = make_engine(url)
         try:
             with engine.connect() as conn:
@@ -82,8 +98,9 @@ def check_site(site: Site, worker: str, need_database: bool) -> None:
             reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
             raise WorkerSetupError(
                 f"worker {worker} cannot reach the database at {describe(url)} ({reason}): "
-                "every worker needs PostGIS over TCP (for the embedded database set "
-                "GEOLOCATE_EMBEDDED_TCP_PORT and give workers its URL)"
+                "every worker needs PostGIS over TCP and its password in its own "
+                "GEOLOCATE_DATABASE_URL (for the embedded database set "
+                "GEOLOCATE_EMBEDDED_TCP_PORT: workers read its password from the data folder)"
             ) from None
         finally:
             engine.dispose()

@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from sqlalchemy import Engine
 
-from geolocate.database import make_engine, parse_url
+from geolocate.database import make_engine
 from geolocate.distributed import partitions as parts
 from geolocate.distributed import toptree
 from geolocate.distributed.search import PartitionHits, search_partition
-from geolocate.distributed.site import Site
+from geolocate.distributed.site import Site, site_database
 from geolocate.errors import ConfigError, NotReady
 from geolocate.index.cache import IndexCache
 from geolocate.index.flann import ROW_DTYPE, CorruptIndex, IndexParams, LoadedIndex, build
@@ -51,7 +51,7 @@ def _worker_state() -> "WorkerState | None":
 def _engine(site: Site) -> Engine:
     if site.database_url is None:
         raise ConfigError("this task needs the catalogue, but no database URL was given")
-    return make_engine(parse_url(site.database_url))
+    return make_engine(site_database(site))
 
 
 def chunks(images: list[tuple[int, int]], limit: int) -> list[list[int]]:

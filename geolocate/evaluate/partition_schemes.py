@@ -34,8 +34,9 @@ def prepare(ws: Workspace, scheme: str, options: EvalOptions, progress: Progress
     placement, m = parsed
     site = make_site(ws.data_dir, ws.url)
     spec = parts.PartitionSpec(placement, m)
+    search = options.query.search
     with open_executor(
-        options.query.search.scheduler, options.workers, site, need_database=True
+        search.scheduler, options.workers, site, need_database=True, insecure=search.insecure
     ) as executor:
         report = build_partition_set(ws, site, spec, executor, progress)
     note(progress, f"{scheme}: partition set {report.set_id}")

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 from sqlalchemy import Connection, Engine, text
 
+from geolocate import credentials
 from geolocate.catalogue import cellsets, collections, locks
 from geolocate.catalogue.locks import Lock
 from geolocate.catalogue.sql import scalar
@@ -289,7 +290,7 @@ def build_many(
         yield from executor.map(
             _build_task,
             todo,
-            ws.url,
+            credentials.public(ws.url),  # the password stays here: workers hold their own
             ws.data_dir,
             collection_id,
             params,
@@ -304,6 +305,7 @@ def _build_task(
     task: tuple[int, str], url: str, data_dir: Path, collection_id: int, params: Params
 ) -> BuildResult:
     cell_id, reason = task
+    url = credentials.resolve(url, data_dir)  # a worker's own password for the URL
     return build_cell(url, data_dir, collection_id, cell_id, reason, params)
 
 

@@ -317,6 +317,7 @@ class SearchOptions:
     st: float = DEFAULT_ST  # dkdt: S_t
     connect_timeout_s: float = 10.0  # a scheduler that does not answer (or is lost) by then
     worker_cache_bytes: int = 4096 << 20  # the index cache of workers without their own
+    insecure: bool = False  # allow plain tcp:// to a scheduler on another host
 
     def answer_key(self) -> dict[str, object]:
         """What decides the answers (the engine and its timeouts and caches do not)."""
@@ -351,6 +352,7 @@ def open_searcher(
             site,
             connect_timeout_s=options.connect_timeout_s,
             worker_cache_bytes=options.worker_cache_bytes,
+            insecure=options.insecure,
         )
     )
     if options.placement == "cells":
