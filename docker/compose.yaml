@@ -7,6 +7,9 @@
 #   docker compose run --rm geolocate evaluate -c mine --queries /photos -o /output/run
 # /photos is ./photos of the repository root (read-only), /output is ./output; set
 # GEOLOCATE_PHOTOS and GEOLOCATE_OUTPUT to mount other folders.
+# The cluster speaks mutual TLS only (README: the cluster's security model): the `certs`
+# service makes a CA and certificates once into the `tls` volume; whoever reaches port 8786
+# without a certificate of that CA can neither join nor send a worker code to run.
 x-geolocate: &geolocate
   image: geolocate:local
   build:
@@ -15,8 +18,10 @@ x-geolocate: &geolocate
   environment: &env
     GEOLOCATE_DATABASE_URL: postgresql://geolocate:geolocate@db:5432/geolocate
     GEOLOCATE_DATA_DIR: /data
+    DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION: "True"
   volumes: &volumes
     - data:/data
+    - tls:/tls:ro
     - ${GEOLOCATE_PHOTOS:-../photos}:/photos:ro
     - ${GEOLOCATE_OUTPUT:-../output}:/output
 
@@ -37,16 +42,32 @@ services:
       timeout: 3s
       retries: 30
 
+  certs:  # once: the CA and the scheduler/worker/client certificates (keys 0600)
+    <<: *geolocate
+    entrypoint: ["sh", "-c", "test -f /tls/ca.pem || geolocate cluster certs /tls"]
+    volumes:
+      - tls:/tls
+
   scheduler:
     <<: *geolocate
     entrypoint: ["dask", "scheduler"]
-    command: ["--host", "0.0.0.0", "--port", "8786", "--no-dashboard"]
+    # 0.0.0.0 inside the compose network (no port is published); the HTTP server that
+    # starts even with --no-dashboard stays on the container's loopback
+    command: ["--host", "0.0.0.0", "--port", "8786", "--protocol", "tls",
+              "--tls-ca-file", "/tls/ca.pem", "--tls-cert", "/tls/scheduler.pem",
+              "--tls-key", "/tls/scheduler.key",
+              "--no-dashboard", "--dashboard-address", "127.0.0.1:8787"]
+    depends_on:
+      certs:
+        condition: service_completed_successfully
 
   worker-1: &worker
     <<: *geolocate
     entrypoint: ["dask", "worker"]
-    command: ["tcp://scheduler:8786", "--nthreads", "1", "--name", "worker-1",
-              "--preload", "geolocate.distributed.worker", "--no-dashboard"]
+    command: ["tls://scheduler:8786", "--nthreads", "1", "--name", "worker-1",
+              "--preload", "geolocate.distributed.worker", "--no-dashboard",
+              "--tls-ca-file", "/tls/ca.pem", "--tls-cert", "/tls/worker.pem",
+              "--tls-key", "/tls/worker.key"]
     depends_on:
       db:
         condition: service_healthy
@@ -55,14 +76,19 @@ services:
 
   worker-2:
     <<: *worker
-    command: ["tcp://scheduler:8786", "--nthreads", "1", "--name", "worker-2",
-              "--preload", "geolocate.distributed.worker", "--no-dashboard"]
+    command: ["tls://scheduler:8786", "--nthreads", "1", "--name", "worker-2",
+              "--preload", "geolocate.distributed.worker", "--no-dashboard",
+              "--tls-ca-file", "/tls/ca.pem", "--tls-cert", "/tls/worker.pem",
+              "--tls-key", "/tls/worker.key"]
 
   geolocate:
     <<: *geolocate
     environment:
       <<: *env
-      GEOLOCATE_DASK_SCHEDULER: tcp://scheduler:8786
+      GEOLOCATE_DASK_SCHEDULER: tls://scheduler:8786
+      DASK_DISTRIBUTED__COMM__TLS__CA_FILE: /tls/ca.pem
+      DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT: /tls/client.pem
+      DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY: /tls/client.key
     command: ["db", "upgrade"]  # what `up` runs; other commands: `run --rm geolocate ...`
     depends_on:
       db:
@@ -73,3 +99,4 @@ services:
 volumes:
   pgdata:
   data:
+  tls:

@@ -4,14 +4,18 @@ are checked before any connection, certificates are made with private keys, and 
 database password reaches workers through their environment, never inside a task."""
 
 import inspect
+import json
 import pickle
 import socket
 import stat
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import cloudpickle
+import dask.config
 import psutil
 import pytest
 from distributed import Client, LocalCluster
@@ -182,6 +186,18 @@ def test_cluster_certs_writes_a_ca_and_private_keys_a_cluster_accepts(tmp_path: 
     ):  # fmt: skip
         assert cluster.scheduler_address.startswith("tls://")
         assert client.submit(sum, [2, 3]).result() == 5
+        # a tls:// scheduler of one's own: the client certificate from Dask's configuration
+        client_files = {
+            "distributed.comm.tls.ca-file": str(files["client"].ca),
+            "distributed.comm.tls.client.cert": str(files["client"].cert),
+            "distributed.comm.tls.client.key": str(files["client"].key),
+        }
+        site = make_site(tmp_path / "data")
+        with (
+            dask.config.set(client_files),
+            open_executor(str(cluster.scheduler_address), 1, site) as executor,
+        ):
+            assert len(executor.workers()) == 1
 
 
 # -- the database password stays out of tasks -------------------------------------------
@@ -262,3 +278,42 @@ def test_no_task_carries_the_database_password(password_db: str, data_dir: Path)
     blob = b"".join(seen)
     assert b"canary-4711" in blob and b"sample_features" in blob  # the recorder sees tasks
     assert password not in blob
+
+
+# -- cluster.json ---------------------------------------------------------------------------
+
+
+def geolocate(data: Path, *args: str) -> "subprocess.Popen[str]":
+    script = Path(sys.executable).with_name("geolocate")
+    return subprocess.Popen(
+        [str(script), "--data-dir", str(data), "cluster", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_two_starts_at_once_and_a_damaged_record(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    racing = [geolocate(data, "start", "-j", "1", "--json") for _ in range(2)]
+    outcomes = [(p.wait(120), *p.communicate()) for p in racing]
+    record = None
+    try:
+        assert sorted(rc for rc, _, _ in outcomes) == [0, 1], outcomes
+        record = next(json.loads(out) for rc, out, _ in outcomes if rc == 0)
+        refused = next(err for rc, _, err in outcomes if rc == 1)
+        assert f"a cluster is already running at {record['address']}" in refused
+        (data / "cluster" / "cluster.json").write_text('{"address": "tls://127.0.0.1:1", ')
+        status = geolocate(data, "status")
+        _, err = status.communicate(timeout=60)
+        assert status.returncode == 1 and len(err.strip().splitlines()) == 1, err
+        assert "cluster.json is damaged" in err and "geolocate cluster stop" in err
+    finally:
+        stop = geolocate(data, "stop")
+        _, err = stop.communicate(timeout=120)
+    assert stop.returncode == 0, err
+    assert "the cluster record was damaged: ended its processes" in err
+    assert record is not None
+    pids = [record["scheduler_pid"], *record["worker_pids"]]
+    assert not [p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
+    assert not (data / "cluster" / "cluster.json").exists()

@@ -215,9 +215,12 @@ def status(
     return {"address": address, "n_workers": len(workers), "workers": workers}
 
 
-def _end(pids: list[int], timeout_s: float) -> None:
-    """Wait for the processes to exit; then SIGTERM, then SIGKILL their process groups."""
-    for sig in (None, signal.SIGTERM, signal.SIGKILL):
+def _end(pids: list[int], timeout_s: float, asked: bool = True) -> None:
+    """Wait for the processes to exit (``asked``: they were told to shut down); then
+    SIGTERM, then SIGKILL their process groups."""
+    for sig in (
+        (None, signal.SIGTERM, signal.SIGKILL) if asked else (signal.SIGTERM, signal.SIGKILL)
+    ):
         alive = [p for p in pids if is_dask(p)]
         if not alive:
             return
@@ -252,6 +255,7 @@ def stop(data_dir: Path, timeout_s: float = 10.0) -> Stopped | None:
             if record is None:
                 return None
             pids = sorted({*record.pids(), *found_pids(data_dir)})
+        asked = False
         if record is not None:
             try:
                 with Client(
@@ -261,8 +265,9 @@ def stop(data_dir: Path, timeout_s: float = 10.0) -> Stopped | None:
                     security=tls.client_security(tls_dir(data_dir)),
                 ) as client:
                     client.shutdown()
+                asked = True
             except Exception:  # already gone, or half: the pids below are ended either way
                 pass
-        _end(pids, timeout_s)
+        _end(pids, timeout_s, asked)
         remove_record(data_dir)
     return Stopped(record, pids, damaged=record is None)
