@@ -136,7 +136,7 @@ DistanceThreshold = Annotated[
 def dask_settings(settings: Settings, scheduler: str | None, insecure: bool) -> Settings:
     """The settings with --insecure applied; the one-line warning when it lets plain TCP to
     another host through."""
-    if not insecure:
+    if not (insecure or settings.dask_insecure):  # the flag, or GEOLOCATE_DASK_INSECURE
         return settings
     from geolocate.distributed.address import insecure_warning, parse_scheduler, plain_remote
 
