@@ -10,6 +10,8 @@ import socket
 import stat
 import subprocess
 import sys
+import urllib.error
+import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -69,6 +71,15 @@ def test_cluster_start_listens_on_loopback_only_and_speaks_tls_only(tmp_path: Pa
         # scheduler comm + its HTTP server, each worker's comm, nanny and HTTP server
         assert len(every) >= 2 + 3 * 2, sockets
         assert {ip for ip, _port in every} <= LOOPBACK, sockets
+        # the scheduler's HTTP server answers the health check and nothing else (no logs)
+        comm = int(record.address.rsplit(":", 1)[1])
+        [http] = [port for _ip, port in sockets[record.scheduler_pid] if port != comm]
+        with urllib.request.urlopen(f"http://127.0.0.1:{http}/health", timeout=5) as answer:
+            assert answer.status == 200
+        for page in ("info/main/workers.html", "metrics", "info/main/logs.html"):
+            with pytest.raises(urllib.error.HTTPError) as missing:
+                urllib.request.urlopen(f"http://127.0.0.1:{http}/{page}", timeout=5)
+            assert missing.value.code == 404, page
         folder = tls_dir(data)
         assert stat.S_IMODE(folder.stat().st_mode) == 0o700
         for key in folder.glob("*.key"):

@@ -7,5 +7,6 @@ Modules: ``executor`` (the interface, the local engine), ``dask_engine`` (the Da
 ``toptree`` (the DKdt top tree), ``search`` (budgets, per-partition search, merging),
 ``partitions`` (catalogue rows), ``build`` (building partition sets), ``tasks`` (the
 functions workers run), ``roots`` (the query side: visits, remote search, merging),
-``cluster`` (`geolocate cluster start|status|stop`).
+``cluster`` (`geolocate cluster start|status|stop`), ``record`` (its cluster.json),
+``tls`` (certificates), ``address`` (which schedulers a client may reach, and how).
 """
