@@ -245,6 +245,8 @@ def stop(data_dir: Path, timeout_s: float = 10.0) -> Stopped | None:
     With a damaged record the cluster's processes are found by their command lines (each
     names a file in the cluster folder) and ended, and the record is removed.
     """
+    if not cluster_dir(data_dir).is_dir():
+        return None  # never started here: make no folder
     with locked(data_dir):
         try:
             record = read_record(data_dir)
