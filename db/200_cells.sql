@@ -17,6 +17,23 @@ $$;
 COMMENT ON FUNCTION current_cell_set(integer) IS
     'id of the current (highest serving version) cell set of a collection; NULL if none';
 
+-- Whether a cell's index is built from its current members: 'missing' (no index row:
+-- built_sha256 NULL), 'stale' (members changed since) or 'built'. Reads no table, so a
+-- view using it serves a role that may read only the view (gis.cells).
+CREATE OR REPLACE FUNCTION cell_index_status(members integer[], built_sha256 text)
+RETURNS text
+LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
+    SELECT CASE
+        WHEN built_sha256 IS NULL THEN 'missing'
+        -- same digest as geolocate.index.build.members_sha256 (ids ascending, comma-joined)
+        WHEN built_sha256 <> encode(sha256(convert_to(
+                 array_to_string(members, ','), 'UTF8')), 'hex') THEN 'stale'
+        ELSE 'built'
+    END
+$$;
+COMMENT ON FUNCTION cell_index_status(integer[], text) IS
+    'missing, stale or built: a cell index (members_sha256, NULL if none) against its members';
+
 -- One row per (cell, image): the relational view of cell_member_lists.
 CREATE VIEW cell_members AS
 SELECT m.cell_id, u.image_id
@@ -60,13 +77,7 @@ SELECT
     cl.n_images,
     cl.n_features,
     cl.over_limit,
-    CASE
-        WHEN x.cell_id IS NULL THEN 'missing'
-        -- same digest as geolocate.index.build.members_sha256 (ids ascending, comma-joined)
-        WHEN x.members_sha256 <> encode(sha256(convert_to(
-                 array_to_string(ml.image_ids, ','), 'UTF8')), 'hex') THEN 'stale'
-        ELSE 'built'
-    END                                              AS index_status,
+    cell_index_status(ml.image_ids, x.members_sha256) AS index_status,
     cl.centre,
     cl.created_at,
     x.backend                                        AS index_backend

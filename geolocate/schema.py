@@ -79,7 +79,7 @@ def current_revision(connection: Connection) -> str | None:
     return MigrationContext.configure(connection).get_current_revision()
 
 
-VIEW_PATTERN = re.compile(r"CREATE\s+(?:OR\s+REPLACE\s+)?VIEW\s+(\w+)", re.IGNORECASE)
+VIEW_PATTERN = re.compile(r"CREATE\s+(?:OR\s+REPLACE\s+)?VIEW\s+((?:\w+\.)?\w+)", re.IGNORECASE)
 
 
 def drop_views(connection: Connection) -> None:
@@ -89,8 +89,9 @@ def drop_views(connection: Connection) -> None:
     CASCADE: a view of the user's built on ours makes the migration stop, not vanish.
     """
     names = [m for path in sql_files() for m in VIEW_PATTERN.findall(path.read_text())]
-    for name in reversed(names):
-        connection.execute(text(f'DROP VIEW IF EXISTS "{name}"'))
+    for name in reversed(names):  # gis.cells: schema-qualified (a missing schema is skipped)
+        quoted = ".".join(f'"{part}"' for part in name.split("."))
+        connection.execute(text(f"DROP VIEW IF EXISTS {quoted}"))
 
 
 def recorded_sql_files(connection: Connection) -> dict[str, str]:

@@ -4,8 +4,9 @@ A file's checksum in ``schema_sql_files`` says which text was applied; it cannot
 the objects are still there as applied. Someone can drop the projected-point trigger (new
 images then get no ``geom`` and silently fall out of every cell) or replace
 ``utm_srid()`` by hand. So right after the files are applied, each object's definition as
-PostgreSQL prints it (``pg_get_functiondef``, ``pg_get_viewdef``, ``pg_get_triggerdef``
-plus whether the trigger is enabled) is hashed and recorded beside the file; ``drift``
+PostgreSQL prints it (``pg_get_functiondef``, ``pg_get_viewdef`` plus whether the role
+``geolocate_reader`` may read the view, ``pg_get_triggerdef`` plus whether the trigger is
+enabled) is hashed and recorded beside the file; ``drift``
 compares the live objects with those hashes. Comparing PostgreSQL's own rendering on the
 same server makes the check independent of whitespace and comments in the files.
 """
@@ -17,9 +18,11 @@ from pathlib import Path
 
 from sqlalchemy import Connection, text
 
+# Names outside the public schema keep their schema: 'view gis.cells'.
 _DEFINES = re.compile(
-    r"CREATE\s+(?:OR\s+REPLACE\s+)?(FUNCTION|VIEW|TRIGGER)\s+(\w+)", re.IGNORECASE
+    r"CREATE\s+(?:OR\s+REPLACE\s+)?(FUNCTION|VIEW|TRIGGER)\s+((?:\w+\.)?\w+)", re.IGNORECASE
 )
+READER_ROLE = "geolocate_reader"
 MISSING = "missing"
 
 # One row per live definition of a name; several for overloaded functions.
@@ -28,9 +31,15 @@ SELECT 'function ' || p.proname, pg_get_functiondef(p.oid)
 FROM pg_proc p JOIN pg_namespace n ON n.oid = p.pronamespace
 WHERE n.nspname = 'public' AND p.proname::text = ANY(CAST(:functions AS text[]))
 UNION ALL
-SELECT 'view ' || c.relname, pg_get_viewdef(c.oid)
+SELECT 'view ' || v.name,
+       pg_get_viewdef(c.oid) || ' reader=' || coalesce((
+           SELECT has_table_privilege(r.oid, c.oid, 'SELECT')::text
+           FROM pg_roles r WHERE r.rolname = :reader), 'no role')
 FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace
-WHERE n.nspname = 'public' AND c.relkind = 'v' AND c.relname::text = ANY(CAST(:views AS text[]))
+CROSS JOIN LATERAL (
+    SELECT CASE WHEN n.nspname = 'public' THEN '' ELSE n.nspname || '.' END || c.relname AS name
+) v
+WHERE c.relkind = 'v' AND v.name = ANY(CAST(:views AS text[]))
 UNION ALL
 SELECT 'trigger ' || t.tgname,
        pg_get_triggerdef(t.oid) || ' enabled=' || t.tgenabled::text
@@ -57,7 +66,12 @@ def fingerprints(conn: Connection, objects: Iterable[str]) -> dict[str, str]:
     live: dict[str, list[str]] = {}
     rows = conn.execute(
         text(_LIVE),
-        {"functions": names["function"], "views": names["view"], "triggers": names["trigger"]},
+        {
+            "functions": names["function"],
+            "views": names["view"],
+            "triggers": names["trigger"],
+            "reader": READER_ROLE,
+        },
     )
     for obj, definition in rows:
         live.setdefault(str(obj), []).append(str(definition))

@@ -1,7 +1,7 @@
 """Export a cell set: GeoJSON polygons (for QGIS) or plain centre/radius records.
 
 The GeoJSON follows RFC 7946: WGS84 longitude, latitude; exterior rings counter-clockwise
-(§3.1.6: PostGIS buffers come out clockwise, so they are turned); no ``crs`` member.
+(§3.1.6: the view gis.cells turns PostGIS's clockwise buffers); no ``crs`` member.
 """
 
 import json
@@ -24,18 +24,16 @@ def export(engine: Engine, fmt: str, collection: str | None = None) -> str:
         raise InvalidOption("format", fmt, f"must be one of {', '.join(FORMATS)}")
     with engine.connect() as conn:
         col = resolve(conn, collection)
-        current = cellsets.require_current(conn, col)
+        cellsets.require_current(conn, col)  # no set yet: the error says what to run
+        # gis.cells: the one way a cell becomes a polygon (db/950_gis.sql); it holds each
+        # collection's current set (a set committed since require_current included).
         rows = (
             driver(conn)
             .execute(
-                "SELECT cl.id, cl.depth, cl.orientation, ST_X(cl.centre), ST_Y(cl.centre), "
-                "ST_Y(ST_Transform(cl.centre, 4326)), ST_X(ST_Transform(cl.centre, 4326)), "
-                "cl.radius_m, cl.n_images, cl.n_features, cl.over_limit, "
-                "ST_AsGeoJSON(ST_ForcePolygonCCW(ST_Transform("
-                "ST_Buffer(cl.centre, cl.radius_m, 'quad_segs=16'), 4326)), 7) "
-                "FROM cell_set_cells sc JOIN cells cl ON cl.id = sc.cell_id WHERE sc.set_id = %s "
-                "ORDER BY cl.id",
-                (current.id,),
+                "SELECT id, depth, orientation, x, y, lat, lon, radius_m, n_images, n_features, "
+                "over_limit, ST_AsGeoJSON(geom, 7), set_version, scheme FROM gis.cells "
+                "WHERE collection_id = %s ORDER BY id",
+                (col.id,),
             )
             .fetchall()
         )
@@ -43,8 +41,8 @@ def export(engine: Engine, fmt: str, collection: str | None = None) -> str:
         {
             "cell_id": int(r[0]),
             "collection": col.name,
-            "set_version": current.version,
-            "scheme": current.scheme,
+            "set_version": int(r[12]),
+            "scheme": str(r[13]),
             "depth": int(r[1]),
             "orientation": int(r[2]),
             "x": float(r[3]),

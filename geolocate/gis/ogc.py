@@ -1,0 +1,110 @@
+"""OGC API - Features (and vector tiles) over the ``gis`` views, served by tipg.
+
+:func:`ogc_app` builds a self-contained FastAPI app: its own connection pool, tipg's
+catalogue of the ``gis`` layers, tipg's routers. It runs alone (``geolocate ogc``) or
+mounted in another app; Starlette does not run a mounted app's lifespan, so the parent
+enters it from its own::
+
+    ogc = ogc_app(url)
+    parent = FastAPI(lifespan=lambda app: ogc.router.lifespan_context(ogc))
+    parent.mount("/ogc", ogc)
+
+tipg's own settings would read ``DATABASE_URL`` as a pydantic ``PostgresDsn``, which refuses
+the embedded catalogue's Unix-socket URL (``postgresql://user@/db?host=/path``: "empty
+host"), so the pool is made here from the catalogue URL (asyncpg reads libpq URLs whole)
+and placed where tipg's endpoints look for it (``app.state.pool``).
+
+Where the catalogue user may, the pool's connections run as the role ``geolocate_reader``
+(db/950_gis.sql): the server can then read the layers and nothing else.
+"""
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import asyncpg
+from fastapi import FastAPI
+from sqlalchemy.engine import URL
+from tipg.collections import register_collection_catalog
+from tipg.database import connection_factory
+from tipg.errors import DEFAULT_STATUS_CODES, add_exception_handlers
+from tipg.factory import Endpoints
+from tipg.middleware import CatalogUpdateMiddleware
+from tipg.settings import DatabaseSettings
+
+from geolocate import __version__
+from geolocate.database import CONNECT_TIMEOUT_S
+from geolocate.sqlobjects import READER_ROLE
+
+SCHEMA = "gis"
+LAYERS = ("gis.images", "gis.cells", "gis.cell_membership", "gis.query_results")
+TITLE = "geolocate: the catalogue as OGC API - Features"
+CATALOG_TTL_S = 60  # a cell set built while the server runs shows up within a minute
+POOL_MAX = 4
+
+# Whether this session can become the reader: the role exists and the user is a member.
+_CAN_READ_AS = """
+SELECT EXISTS (SELECT FROM pg_roles WHERE rolname = $1) AND pg_has_role(current_user, $1, 'MEMBER')
+"""
+
+
+def libpq_url(url: URL) -> str:
+    """The catalogue URL as libpq (and asyncpg) read it: no SQLAlchemy driver name."""
+    return url.set(drivername="postgresql").render_as_string(hide_password=False)
+
+
+def database_settings() -> DatabaseSettings:
+    """The ``gis`` views and nothing else (no functions, no other schema)."""
+    return DatabaseSettings(
+        schemas=[SCHEMA], tables=list(LAYERS), functions=[], only_spatial_tables=True
+    )
+
+
+async def _server_settings(dsn: str) -> dict[str, str]:
+    settings = {"application_name": "geolocate-ogc"}
+    conn = await asyncpg.connect(dsn, timeout=CONNECT_TIMEOUT_S)
+    try:
+        if await conn.fetchval(_CAN_READ_AS, READER_ROLE):
+            settings["role"] = READER_ROLE
+    finally:
+        await conn.close()
+    return settings
+
+
+def ogc_app(database_url: URL) -> FastAPI:
+    """An OGC API - Features app over the ``gis`` layers of the catalogue at ``database_url``."""
+    dsn = libpq_url(database_url)
+    db_settings = database_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.pool = await asyncpg.create_pool(
+            dsn,
+            min_size=1,
+            max_size=POOL_MAX,
+            timeout=CONNECT_TIMEOUT_S,
+            server_settings=await _server_settings(dsn),
+            init=connection_factory([SCHEMA], db_settings.tipg_schema),
+        )
+        try:
+            await register_collection_catalog(app, db_settings=db_settings)
+            yield
+        finally:
+            await app.state.pool.close()
+
+    app = FastAPI(
+        title=TITLE,
+        version=__version__,
+        openapi_url="/api",
+        docs_url="/api.html",
+        lifespan=lifespan,
+    )
+    # The tiles viewer page loads MapLibre from a CDN: left out (the API serves the tiles).
+    app.include_router(Endpoints(title=TITLE, with_tiles_viewer=False).router)
+    app.add_middleware(
+        CatalogUpdateMiddleware,  # type: ignore[arg-type]
+        func=register_collection_catalog,  # type: ignore[arg-type]
+        ttl=CATALOG_TTL_S,
+        db_settings=db_settings,
+    )
+    add_exception_handlers(app, DEFAULT_STATUS_CODES)
+    return app
