@@ -5,9 +5,11 @@ catalogue of the ``gis`` layers, tipg's routers. It runs alone (``geolocate ogc`
 mounted in another app; Starlette does not run a mounted app's lifespan, so the parent
 enters it from its own::
 
-    ogc = ogc_app(url)
+    ogc = ogc_app(url, mounted_at="/ogc")
     parent = FastAPI(lifespan=lambda app: ogc.router.lifespan_context(ogc))
     parent.mount("/ogc", ogc)
+
+(tipg writes its links from the parent's base URL, so it must be told the path.)
 
 tipg's own settings would read ``DATABASE_URL`` as a pydantic ``PostgresDsn``, which refuses
 the embedded catalogue's Unix-socket URL (``postgresql://user@/db?host=/path``: "empty
@@ -70,8 +72,11 @@ async def _server_settings(dsn: str) -> dict[str, str]:
     return settings
 
 
-def ogc_app(database_url: URL) -> FastAPI:
-    """An OGC API - Features app over the ``gis`` layers of the catalogue at ``database_url``."""
+def ogc_app(database_url: URL, *, mounted_at: str = "") -> FastAPI:
+    """An OGC API - Features app over the ``gis`` layers of the catalogue at ``database_url``.
+
+    ``mounted_at``: the path another app mounts it at (``/ogc``); empty when it runs alone.
+    """
     dsn = libpq_url(database_url)
     db_settings = database_settings()
 
@@ -99,7 +104,8 @@ def ogc_app(database_url: URL) -> FastAPI:
         lifespan=lifespan,
     )
     # The tiles viewer page loads MapLibre from a CDN: left out (the API serves the tiles).
-    app.include_router(Endpoints(title=TITLE, with_tiles_viewer=False).router)
+    endpoints = Endpoints(title=TITLE, with_tiles_viewer=False, router_prefix=mounted_at)
+    app.include_router(endpoints.router)
     app.add_middleware(
         CatalogUpdateMiddleware,  # type: ignore[arg-type]
         func=register_collection_catalog,  # type: ignore[arg-type]
