@@ -33,6 +33,13 @@ if [ ${#need[@]} -gt 0 ] || ! have_postgis; then
 fi
 # Debian's package starts a system cluster on port 5432; geolocate never uses it.
 
+# GDAL's ogrinfo/ogr2ogr: the GIS layer tests (skipped without them) and the README's commands.
+if ! command -v ogrinfo >/dev/null && command -v apt-get >/dev/null; then
+    echo "installing gdal-bin (ogrinfo, ogr2ogr)..."
+    sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+        gdal-bin || echo "gdal-bin not installed: the GIS layer tests will be skipped" >&2
+fi
+
 # Optional, for one test only (the report page in a browser): GEOLOCATE_BROWSER_TESTS=1.
 if [ "${GEOLOCATE_BROWSER_TESTS:-0}" = 1 ] && ! command -v chromium >/dev/null; then
     echo "installing chromium (GEOLOCATE_BROWSER_TESTS=1)..."
