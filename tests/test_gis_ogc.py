@@ -178,7 +178,10 @@ def tile_of(lat: float, lon: float, z: int) -> tuple[int, int]:
 
 def test_the_server_reads_as_geolocate_reader(catalogue: tuple[URL, dict[str, int]]) -> None:
     url, _ = catalogue
-    app = ogc_app(url)
+    # The test cluster has no TCP port: a socket folder given as host= must win over the
+    # URL's localhost, as libpq has it (asyncpg's URL parser would try TCP).
+    assert url.query["host"].startswith("/")
+    app = ogc_app(url.set(host="localhost"))
 
     async def probe() -> tuple[str, str]:
         async with app.router.lifespan_context(app), app.state.pool.acquire() as conn:

@@ -13,7 +13,7 @@ enters it from its own::
 
 tipg's own settings would read ``DATABASE_URL`` as a pydantic ``PostgresDsn``, which refuses
 the embedded catalogue's Unix-socket URL (``postgresql://user@/db?host=/path``: "empty
-host"), so the pool is made here from the catalogue URL (asyncpg reads libpq URLs whole)
+host"), so the pool is made here from the catalogue URL's parts (:func:`connect_kwargs`)
 and placed where tipg's endpoints look for it (``app.state.pool``).
 
 Where the catalogue user may, the pool's connections run as the role ``geolocate_reader``
@@ -22,6 +22,7 @@ Where the catalogue user may, the pool's connections run as the role ``geolocate
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 import asyncpg
 from fastapi import FastAPI
@@ -49,9 +50,23 @@ SELECT EXISTS (SELECT FROM pg_roles WHERE rolname = $1) AND pg_has_role(current_
 """
 
 
-def libpq_url(url: URL) -> str:
-    """The catalogue URL as libpq (and asyncpg) read it: no SQLAlchemy driver name."""
-    return url.set(drivername="postgresql").render_as_string(hide_password=False)
+def connect_kwargs(url: URL) -> dict[str, Any]:
+    """asyncpg's arguments for the server psycopg (libpq) reaches with ``url``.
+
+    A ``host=`` query (the embedded socket folder) wins over the URL's host, as in libpq;
+    asyncpg's own URL parser would keep ``localhost`` and go over TCP instead.
+    """
+    query = {k: v if isinstance(v, str) else v[-1] for k, v in url.query.items()}
+    kwargs: dict[str, Any] = {
+        "host": query.get("host") or url.host,
+        "port": int(query["port"]) if "port" in query else url.port,
+        "user": query.get("user") or url.username,
+        "password": query.get("password") or url.password,
+        "database": query.get("dbname") or url.database,
+    }
+    if "sslmode" in query:
+        kwargs["ssl"] = query["sslmode"]
+    return {k: v for k, v in kwargs.items() if v is not None}
 
 
 def database_settings() -> DatabaseSettings:
@@ -61,9 +76,9 @@ def database_settings() -> DatabaseSettings:
     )
 
 
-async def _server_settings(dsn: str) -> dict[str, str]:
+async def _server_settings(connect: dict[str, Any]) -> dict[str, str]:
     settings = {"application_name": "geolocate-ogc"}
-    conn = await asyncpg.connect(dsn, timeout=CONNECT_TIMEOUT_S)
+    conn = await asyncpg.connect(**connect, timeout=CONNECT_TIMEOUT_S)
     try:
         if await conn.fetchval(_CAN_READ_AS, READER_ROLE):
             settings["role"] = READER_ROLE
@@ -77,17 +92,17 @@ def ogc_app(database_url: URL, *, mounted_at: str = "") -> FastAPI:
 
     ``mounted_at``: the path another app mounts it at (``/ogc``); empty when it runs alone.
     """
-    dsn = libpq_url(database_url)
+    connect = connect_kwargs(database_url)
     db_settings = database_settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.pool = await asyncpg.create_pool(
-            dsn,
+            **connect,
             min_size=1,
             max_size=POOL_MAX,
             timeout=CONNECT_TIMEOUT_S,
-            server_settings=await _server_settings(dsn),
+            server_settings=await _server_settings(connect),
             init=connection_factory([SCHEMA], db_settings.tipg_schema),
         )
         try:
