@@ -211,3 +211,23 @@ def test_export_and_the_layer_draw_the_same_polygons(world: World, tmp_path: Pat
             ).fetchall()
         )
     assert exported == drawn and len(drawn) > 0
+
+
+def test_a_box_on_the_cells_layer_is_answered_by_its_index(db_url: URL) -> None:
+    """The view's polygon and the index's expression must stay the same (the model's
+    GIS_POLYGON): else every bbox or tile request transforms every circle."""
+    engine = make_engine(db_url)
+    try:
+        with engine.begin() as conn:
+            conn.execute(text("SET LOCAL enable_seqscan = off"))
+            plan = "\n".join(
+                conn.execute(
+                    text(
+                        "EXPLAIN SELECT id FROM gis.cells WHERE "
+                        "ST_Intersects(geom, ST_MakeEnvelope(13.19, 55.69, 13.2, 55.7, 4326))"
+                    )
+                ).scalars()
+            )
+    finally:
+        engine.dispose()
+    assert "ix_cells_geom_wgs84" in plan, plan

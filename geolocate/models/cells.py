@@ -18,11 +18,15 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
     func,
+    text,
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import Mapped, mapped_column
 
 from geolocate.models.base import CELL_SCHEMES, Base
+
+# The cell as gis.cells draws it: the circle in lon/lat, exterior ring counter-clockwise.
+GIS_POLYGON = "(ST_ForcePolygonCCW(ST_Transform(circle, 4326))::geometry(Polygon, 4326))"
 
 
 class CellSet(Base):
@@ -77,6 +81,9 @@ class Cell(Base):
         CheckConstraint("radius_m > 0", name="radius_positive"),
         Index("ix_cells_centre", "centre", postgresql_using="gist"),
         Index("ix_cells_circle", "circle", postgresql_using="gist"),
+        # The polygon of gis.cells (db/950_gis.sql), the same expression: a map's box or
+        # vector tile finds its cells by index instead of transforming every circle.
+        Index("ix_cells_geom_wgs84", text(GIS_POLYGON), postgresql_using="gist"),
     )
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
