@@ -1,6 +1,7 @@
 """The gis layers as a GIS client sees them: GDAL on PostGIS, the reader role, drift."""
 
 import json
+import shutil
 import subprocess
 import uuid
 from collections.abc import Iterator
@@ -37,7 +38,7 @@ def world(module_db_url: URL) -> Iterator[World]:
         yield build(engine, module_db_url, data)
     finally:
         engine.dispose()
-        subprocess.run(["rm", "-rf", str(data)], check=False)
+        shutil.rmtree(data, ignore_errors=True)
 
 
 def test_gdal_lists_every_layer_typed_in_epsg_4326_with_all_its_features(world: World) -> None:

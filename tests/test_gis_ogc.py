@@ -9,6 +9,7 @@ import json
 import math
 import re
 import select
+import shutil
 import signal
 import socket
 import subprocess
@@ -61,7 +62,7 @@ def catalogue(module_db_url: URL) -> Iterator[tuple[URL, dict[str, int]]]:
     engine.dispose()
     assert min(cells.values()) > 3
     yield module_db_url, cells
-    subprocess.run(["rm", "-rf", str(data)], check=False)
+    shutil.rmtree(data, ignore_errors=True)
 
 
 @contextmanager
