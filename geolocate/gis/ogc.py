@@ -41,7 +41,8 @@ from geolocate.sqlobjects import READER_ROLE
 SCHEMA = "gis"
 LAYERS = ("gis.images", "gis.cells", "gis.cell_membership", "gis.query_results")
 TITLE = "geolocate: the catalogue as OGC API - Features"
-CATALOG_TTL_S = 60  # a cell set built while the server runs shows up within a minute
+# The layers are fixed; a refresh only updates their extents, and each one scans every view.
+CATALOG_TTL_S = 300
 POOL_MAX = 4
 
 # Whether this session can become the reader: the role exists and the user is a member.
