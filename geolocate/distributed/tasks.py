@@ -8,7 +8,10 @@ loads it from the verified folder into its cache (or finds it resident there).
 
 import shutil
 import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -191,8 +194,10 @@ class SearchJob:
     checks: np.ndarray  # int32: each feature's share of the budget
 
 
-def resident_index(ref: parts.IndexRef, site: Site) -> LoadedIndex:
-    """The index ``ref`` names, from this worker's cache or loaded from its verified folder.
+@contextmanager
+def resident_index(ref: parts.IndexRef, site: Site) -> Iterator[LoadedIndex]:
+    """The index ``ref`` names, from this worker's cache or loaded from its verified folder,
+    pinned there while the block searches it (a worker's other tasks never close it).
 
     A damaged index fails its manifest check on load and is refused (CorruptIndex naming
     it), never searched.
@@ -201,15 +206,19 @@ def resident_index(ref: parts.IndexRef, site: Site) -> LoadedIndex:
     state = _worker_state()
     folder = site.path / ref.path
     manifest = ref.manifest
-    try:
-        if state is not None:
-            state.ensure(site)
-            return state.index(ref.key, ref.label, folder, manifest)
-        return _LOCAL_CACHE.get(ref.key, lambda: LoadedIndex(folder, manifest))
-    except CorruptIndex as exc:
-        raise CorruptIndex(
-            f"{ref.label} refused: {exc}; rebuild it with `geolocate index build`"
-        ) from None
+    with ExitStack() as stack:
+        try:
+            if state is not None:
+                state.ensure(site)
+                index = stack.enter_context(state.index(ref.key, ref.label, folder, manifest))
+            else:
+                load = partial(LoadedIndex, folder, manifest)
+                index = stack.enter_context(_LOCAL_CACHE.use(ref.key, load))
+        except CorruptIndex as exc:
+            raise CorruptIndex(
+                f"{ref.label} refused: {exc}; rebuild it with `geolocate index build`"
+            ) from None
+        yield index
 
 
 def search_index(job: SearchJob, site: Site, k: int) -> PartitionHits:
@@ -223,9 +232,11 @@ def search_index(job: SearchJob, site: Site, k: int) -> PartitionHits:
             np.full((len(job.q_idx), k), np.inf, np.float32),
             np.zeros((len(job.q_idx), k), ROW_DTYPE),
         )
-    index = resident_index(ref, site)
-    started = time.thread_time()
-    hits = search_partition(index, ref.number, job.desc, np.arange(len(job.q_idx)), job.checks, k)
+    with resident_index(ref, site) as index:
+        started = time.thread_time()
+        hits = search_partition(
+            index, ref.number, job.desc, np.arange(len(job.q_idx)), job.checks, k
+        )
     return PartitionHits(
         ref.number, job.q_idx, hits.row_idx, hits.dist, hits.rows, time.thread_time() - started
     )

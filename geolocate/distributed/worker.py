@@ -18,6 +18,7 @@ sha256 check before FLANN sees a file). A lost worker's tasks run elsewhere and 
 import os
 import weakref
 from collections.abc import Hashable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -48,10 +49,13 @@ class WorkerState:
             check_site(site, self.address, need_database)
             self.checked.add((site, need_database))
 
-    def index(self, key: Hashable, label: str, folder: Path, manifest: Manifest) -> LoadedIndex:
-        """The loaded index for ``key``, from the cache or loaded from the verified folder."""
+    def index(
+        self, key: Hashable, label: str, folder: Path, manifest: Manifest
+    ) -> AbstractContextManager[LoadedIndex]:
+        """The loaded index for ``key``, from the cache or loaded from the verified folder,
+        pinned while the block searches it (a worker runs tasks on several threads)."""
         self.labels[key] = label
-        return self.cache.get(key, lambda: LoadedIndex(folder, manifest))
+        return self.cache.use(key, lambda: LoadedIndex(folder, manifest))
 
     def discard(self, key: Hashable) -> None:
         self.cache.discard(key)

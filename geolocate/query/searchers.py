@@ -7,7 +7,7 @@ answers differ only where the neighbours do:
 
 - :class:`LocalCells` — the first paper on one machine: each cell's index is loaded here
   (an LRU cache within the memory budget; a damaged one is rebuilt) and searched on the
-  query's threads.
+  query's threads; cells that need more than the budget are loaded and searched in turns.
 - :class:`ClusterCells` — the same cells on a Dask cluster: each cell is searched, and its
   neighbours filtered and voted, on the worker that owns it (rendezvous hashing over the
   current workers), where its index stays resident. Same indexes, same searches: the local
@@ -20,7 +20,7 @@ answers differ only where the neighbours do:
 
 import time
 from collections.abc import Callable
-from contextlib import ExitStack, closing
+from contextlib import AbstractContextManager, ExitStack, closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -36,7 +36,7 @@ from geolocate.distributed.tasks import resident_index
 from geolocate.errors import InvalidOption, NotReady
 from geolocate.index import build as index_build
 from geolocate.index import flann
-from geolocate.index.cache import IndexCache
+from geolocate.index.cache import IndexCache, turns
 from geolocate.index.flann import IndexParams
 from geolocate.index.folder import CorruptIndex, LoadedIndex, Params, params_from_dict
 from geolocate.query.match import (
@@ -122,17 +122,15 @@ class LocalCells:
         fan: Map,
         exclude: frozenset[int] = frozenset(),
     ) -> tuple[dict[int, CellVotes], Traffic]:
-        t = time.perf_counter()
-        indexes = [(cell_id, self._index(cell_id, notes)) for cell_id in cells]
-        load_s = time.perf_counter() - t
-
-        if len(indexes) == 1:  # one index (the coarse one, or a small prior's cell)
-            cell_id, index = indexes[0]
-            started = time.process_time()  # the query's threads: fan runs the parts there
-            found = search_cell(index, query, self.params, exclude, split_knn(index, fan))
-            cpu_s = time.process_time() - started
+        if len(cells) == 1:  # one index (the coarse one, or a small prior's cell)
+            t = time.perf_counter()
+            with self._index(cells[0], notes) as index:
+                load_s = time.perf_counter() - t
+                started = time.process_time()  # the query's threads: fan runs the parts there
+                found = search_cell(index, query, self.params, exclude, split_knn(index, fan))
+                cpu_s = time.process_time() - started
             traffic = Traffic(len(query), 0, 1, cpu_s, 1.0, load_s)
-            return {cell_id: found}, traffic
+            return {cells[0]: found}, traffic
 
         def search(item: tuple[int, LoadedIndex]) -> tuple[CellVotes, float]:
             started = time.thread_time()  # of the thread that searches: fan may use several
@@ -141,17 +139,38 @@ class LocalCells:
 
         # Largest cells first: the threads then finish together instead of one of them
         # starting the largest cell last (a no-prior query's cells range 10x in size).
-        largest_first = sorted(indexes, key=lambda item: -len(item[1]))
-        done = dict(zip([c for c, _ in largest_first], fan(search, largest_first), strict=True))
+        size = self._file_bytes(cells)
+        largest_first = sorted(cells, key=lambda c: -size[c])
+        # In turns of at most the memory budget: each turn's indexes stay pinned (never
+        # evicted) while its searches run, then make room for the next turn's.
+        done: dict[int, tuple[CellVotes, float]] = {}
+        load_s = 0.0
+        for turn in turns(largest_first, size.__getitem__, self.memory_budget):
+            with ExitStack() as pinned:
+                t = time.perf_counter()
+                indexes = [(c, pinned.enter_context(self._index(c, notes))) for c in turn]
+                load_s += time.perf_counter() - t
+                done.update(zip(turn, fan(search, indexes), strict=True))
         cpu = sum(c for _, c in done.values())
         n = len(query) * len(cells)
         traffic = Traffic(n, 0, len(cells), cpu, float(len(cells)), load_s)
         return {c: done[c][0] for c in cells}, traffic
 
+    def _file_bytes(self, cells: list[int]) -> dict[int, int]:
+        """Each cell's index size as recorded (0 if it has none: its load says why)."""
+        with self.engine.connect() as conn:
+            rows = index_build.index_rows(conn, cells)
+        return {
+            c: sum(int(f["bytes"]) for f in rows[c].manifest.files.values()) if c in rows else 0
+            for c in cells
+        }
+
     def retries(self) -> list[str]:
         return []
 
-    def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
+    def _index(self, cell_id: int, notes: list[str]) -> AbstractContextManager[LoadedIndex]:
+        """The cell's index, pinned in the cache while the block searches it."""
+
         def load() -> LoadedIndex:
             try:
                 return index_build.load(self.engine, self.data_dir, cell_id)
@@ -166,7 +185,7 @@ class LocalCells:
                 )
                 return index_build.load(self.engine, self.data_dir, cell_id)
 
-        return self.cache.get(cell_id, load)
+        return self.cache.use(cell_id, load)
 
     def close(self) -> None:
         self.cache.clear()
@@ -210,7 +229,8 @@ class CellJob:
 def vote_cell(job: CellJob, site: Site, params: MatchParams) -> tuple[int, CellVotes, float]:
     """A worker's part of the cells placement: kNN, filters and votes of one cell."""
     t = time.thread_time()
-    found = search_cell(resident_index(job.ref, site), job.query, params)
+    with resident_index(job.ref, site) as index:
+        found = search_cell(index, job.query, params)
     return job.ref.owner_id, found, time.thread_time() - t
 
 
