@@ -155,9 +155,7 @@ def open_catalogue(settings: Settings) -> Engine:
 
     engine = connect(settings)
     if settings.embedded:  # the cluster prepared the data folder as it started
-        state = schema.state(engine)
-        if state.known and not state.up_to_date:
-            schema.upgrade(engine)
+        schema.upgrade_if_behind(engine)
     else:
         # A read-only data folder still serves queries; a stage that writes names the problem.
         with contextlib.suppress(DataDirError):

@@ -5,6 +5,11 @@ to the idempotent files in ``db/`` (``CREATE OR REPLACE``), applied in name orde
 migration run ends at head, and recorded with their sha256 in ``schema_sql_files`` — the
 "repeatable migration" pattern: a file can change without a new revision, and an old
 revision never runs a newer file against tables that do not exist yet.
+
+Processes that start together on one catalogue (two commands on a fresh data folder, or
+after an upgrade of geolocate) must not migrate it at once: the schema lock
+(:attr:`~geolocate.catalogue.locks.Lock.SCHEMA`) is held alone by whoever migrates or
+re-applies the files, and shared by whoever reads the schema's state.
 """
 
 import json
@@ -19,9 +24,10 @@ from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Connection, Engine, text
+from sqlalchemy import Connection, Engine, MetaData, text
 
 from geolocate import sqlobjects
+from geolocate.catalogue.locks import Lock, held
 from geolocate.errors import SchemaError
 from geolocate.hashing import sha256_hex
 
@@ -180,6 +186,12 @@ class SchemaState:
 
 
 def state(engine: Engine) -> SchemaState:
+    """Where the catalogue's schema stands (never read halfway through a migration)."""
+    with held(engine, Lock.SCHEMA, 0, shared=True):
+        return _state(engine)
+
+
+def _state(engine: Engine) -> SchemaState:
     head = head_revision()
     with engine.connect() as conn:
         current = current_revision(conn)
@@ -198,7 +210,10 @@ def _revision_exists(script: ScriptDirectory, revision: str) -> bool:
 
 def require_current(engine: Engine) -> None:
     """Raise SchemaError unless the catalogue is at this version's head revision."""
-    st = state(engine)
+    _require_current(state(engine))
+
+
+def _require_current(st: SchemaState) -> None:
     if st.up_to_date:
         return
     if not st.known:
@@ -211,15 +226,30 @@ def require_current(engine: Engine) -> None:
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
+    """Migrate to ``revision`` and (at head) re-apply the db/*.sql files."""
+    with held(engine, Lock.SCHEMA, 0):
+        st = _state(engine)
+        if not st.known:
+            _require_current(st)
+        with engine.begin() as conn:
+            command.upgrade(alembic_config(conn), revision)
+
+
+def upgrade_if_behind(engine: Engine) -> None:
+    """Migrate a catalogue of ours that is behind head or drifted; nothing if another
+    process did it while this one waited for the lock."""
     st = state(engine)
-    if not st.known:
-        require_current(engine)
-    with engine.begin() as conn:
-        command.upgrade(alembic_config(conn), revision)
+    if not st.known or st.up_to_date:
+        return
+    with held(engine, Lock.SCHEMA, 0):
+        if _state(engine).up_to_date:
+            return
+        with engine.begin() as conn:
+            command.upgrade(alembic_config(conn), "head")
 
 
 def downgrade(engine: Engine, revision: str) -> None:
-    with engine.begin() as conn:
+    with held(engine, Lock.SCHEMA, 0), engine.begin() as conn:
         command.downgrade(alembic_config(conn), revision)
 
 
@@ -227,7 +257,12 @@ def check(engine: Engine) -> list[str]:
     """Everything that differs between the database and this version; empty when all agree."""
     from geolocate.models import Base
 
-    st = state(engine)
+    with held(engine, Lock.SCHEMA, 0, shared=True):
+        return _check(engine, Base.metadata)
+
+
+def _check(engine: Engine, metadata: MetaData) -> list[str]:
+    st = _state(engine)
     if not st.at_head:
         return [f"schema revision is {st.describe()}: run `geolocate db upgrade`"]
     problems = []
@@ -235,7 +270,7 @@ def check(engine: Engine) -> list[str]:
         context = MigrationContext.configure(
             conn, opts={"include_object": include_object, "compare_type": True}
         )
-        for diff in compare_metadata(context, Base.metadata):
+        for diff in compare_metadata(context, metadata):
             problems.append(f"table definitions differ from the models: {diff}")
         drifted = object_drift(conn)
         for name in stale_sql_files(conn):

@@ -12,6 +12,8 @@ from contextlib import contextmanager
 from datetime import datetime
 from enum import IntEnum
 
+from sqlalchemy import Engine
+
 from geolocate.catalogue.sql import DB, one, scalar
 from geolocate.errors import GeolocateError
 
@@ -23,6 +25,10 @@ class Lock(IntEnum):
     CELLS = 0x63656C6C  # 'cell': a collection's cell set builds and updates
     INDEX = 0x696478  # 'idx': one cell's index build (key: the cell id)
     PARTITIONS = 0x70617274  # 'part': one IKdt/DKdt partition set's build (key: the set id)
+    # 'sch': the catalogue's schema (key 0). Migrations and the re-apply of db/*.sql hold it
+    # alone; reading the schema's state shares it (the drift check reads view definitions
+    # that a re-apply drops and recreates).
+    SCHEMA = 0x736368
 
 
 def try_lock(conn: DB, kind: Lock, key: int, *, shared: bool = False) -> bool:
@@ -70,3 +76,15 @@ def exclusive(
         yield
     finally:
         unlock(conn, kind, key)
+
+
+@contextmanager
+def held(engine: Engine, kind: Lock, key: int, *, shared: bool = False) -> Iterator[None]:
+    """Wait for the lock and hold it for the block, on a connection of its own in autocommit:
+    the lock outlives the transactions the block runs on other connections."""
+    with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+        lock(conn, kind, key, shared=shared)
+        try:
+            yield
+        finally:
+            unlock(conn, kind, key, shared=shared)
