@@ -167,3 +167,22 @@ def test_update_and_fixed_from_the_cli(engine: Engine, db_url: URL) -> None:
     result = cells(db_url, "update", "-c", "c")
     assert result.exit_code == 0, result.output
     assert "version 2" in result.output and "rebuild the indexes of cells" in result.output
+
+
+@pytest.mark.parametrize(("n", "min_radius"), [(1, None), (3, None), (3, "40")])
+def test_images_sharing_one_position_make_one_cell_of_the_minimum_radius(
+    engine: Engine, db_url: URL, n: int, min_radius: str | None
+) -> None:
+    """The probe: Lund's 27.jpg and 29.jpg share a GPS fix; with every image in one place
+    the root circle had radius 0 and `cells build` died on ck_cells_radius_positive."""
+    col = add_collection(engine, "one-fix")
+    add_positions(engine, col, [500_100.0] * n, [6_200_100.0] * n)
+    extra = ["--min-radius", min_radius] if min_radius else []
+    built = cells(db_url, "build", "-c", "one-fix", "--n-max", "2", "--json", *extra)
+    assert built.exit_code == 0, built.output
+    report = json.loads(built.stdout)
+    radius = float(min_radius or 25)  # the default minimum radius
+    assert report["n_cells"] == 1
+    assert report["min_radius_m"] == report["max_radius_m"] == pytest.approx(radius)
+    records = json.loads(cells(db_url, "export", "--format", "json").stdout)
+    assert [r["n_images"] for r in records] == [n]

@@ -227,7 +227,10 @@ def _split_staged(
                 "first, or count images"
             )
     t = time.perf_counter()
-    root = root_circle(pub, tmp.points)
+    x, y, r = root_circle(pub, tmp.points)
+    # Every position in one place (one image, or photos sharing a GPS fix) gives a circle
+    # of radius 0; no cell is smaller than the minimum radius (as in an update's roots).
+    root = (x, y, max(r, options.min_radius))
     seconds["root"] = time.perf_counter() - t
     note(progress, f"{tmp.n_points:,} positions staged; root circle radius {root[2]:,.0f} m")
     t = time.perf_counter()
