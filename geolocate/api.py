@@ -51,6 +51,13 @@ class Geolocate:
         self.engine: Engine = open_catalogue(settings)
         self._localizers: dict[tuple[str, Any], Any] = {}
 
+    def _forget_localizers(self) -> None:
+        """Close the Localizers kept for queries (a stage may change what they hold); each
+        also releases its collection for `collections delete`."""
+        for localizer in self._localizers.values():
+            localizer.close()
+        self._localizers.clear()
+
     def __repr__(self) -> str:
         where = "embedded" if self.settings.embedded else "external"
         return f"<Geolocate {where} catalogue, data in {self.settings.data_dir}>"
@@ -96,7 +103,7 @@ class Geolocate:
             ws = self.workspace(collection)
         except NotReady:  # no collection yet: the first ingest names one
             raise InvalidOption("collection", None, "must be given: it names the new one") from None
-        self._localizers.clear()
+        self._forget_localizers()
         return ingest(ws, paths, _options(IngestOptions, options, fields), progress)
 
     def build_cells(
@@ -114,7 +121,7 @@ class Geolocate:
         from geolocate import cells
 
         ws = self.workspace(collection)
-        self._localizers.clear()
+        self._forget_localizers()
         if scheme == "fixed":
             return cells.build_fixed(ws, _options(cells.FixedOptions, options, fields), progress)
         if scheme != "dynamic":
@@ -134,7 +141,7 @@ class Geolocate:
         ``which="all"``...). Returns one ``BuildResult`` per cell built."""
         from geolocate.index.build import IndexOptions, build_indexes
 
-        self._localizers.clear()
+        self._forget_localizers()
         ws = self.workspace(collection)
         return build_indexes(ws, _options(IndexOptions, options, fields), progress)
 
@@ -190,9 +197,7 @@ class Geolocate:
 
     def close(self) -> None:
         """Release the loaded indexes and the database connections."""
-        for localizer in self._localizers.values():
-            localizer.close()
-        self._localizers.clear()
+        self._forget_localizers()
         self.engine.dispose()
 
 

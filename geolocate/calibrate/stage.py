@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from geolocate.calibrate import fit as fitting
-from geolocate.catalogue import calibrations
+from geolocate.catalogue import calibrations, collections
 from geolocate.catalogue.calibrations import SampledImage
 from geolocate.errors import GeolocateError, InvalidOption
 from geolocate.evaluate import reliability
@@ -103,21 +103,23 @@ def calibrate(
     started = time.perf_counter()
     threads = options.query.threads or max(1, workers_or_all(0) // options.workers)
     query = replace(options.query, calibrated=False, threads=threads)
-    localizer = Localizer(ws, query)
-    collection_id = localizer.collection.id
-    cases = _cases(ws, collection_id, options)
-    progress(Event(TASK, total=len(cases)))
-    answers: list[Answer] = []
-    for answer in localize_batch(
-        localizer, _ask, cases, ws.data_dir, options.within_m, workers=options.workers
-    ):
-        answers.append(answer)
-        progress(Event(TASK, advance=1))
-    answers.sort(key=lambda a: (a.image_id, a.place_out))
-    model, summary = _fit(answers, options)
-    summary["seconds"] = round(time.perf_counter() - started, 2)
-    with ws.engine.begin() as conn:
-        version = calibrations.store(conn, collection_id, model.as_dict(), summary)
+    # In use until the model is stored: the batch closes its Localizer (or, with workers,
+    # the pool's processes open their own), and no delete may come in between.
+    with collections.in_use(ws.engine, ws.collection) as collection:
+        localizer = Localizer(ws, query)
+        cases = _cases(ws, collection.id, options)
+        progress(Event(TASK, total=len(cases)))
+        answers: list[Answer] = []
+        for answer in localize_batch(
+            localizer, _ask, cases, ws.data_dir, options.within_m, workers=options.workers
+        ):
+            answers.append(answer)
+            progress(Event(TASK, advance=1))
+        answers.sort(key=lambda a: (a.image_id, a.place_out))
+        model, summary = _fit(answers, options)
+        summary["seconds"] = round(time.perf_counter() - started, 2)
+        with ws.engine.begin() as conn:
+            version = calibrations.store(conn, collection.id, model.as_dict(), summary)
     note(progress, f"calibration {version} of {ws.collection!r} stored", detail=True)
     return CalibrationReport(ws.collection, version, replace(model, version=version), summary,
                              answers)  # fmt: skip

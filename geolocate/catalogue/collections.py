@@ -2,12 +2,15 @@
 
 import json
 import statistics
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
 import psycopg
+from sqlalchemy import Engine
 
+from geolocate.catalogue.locks import Lock, held
 from geolocate.catalogue.sql import DB, driver, one, rows, scalar
 from geolocate.errors import (
     CollectionNotFound,
@@ -68,6 +71,21 @@ def require(conn: DB, name: str) -> Collection:
     if found is None:
         raise CollectionNotFound(name, names(conn))
     return found
+
+
+@contextmanager
+def in_use(engine: Engine, name: str) -> Iterator[Collection]:
+    """The named collection, held in use for the block (queries, evaluations): `collections
+    delete` refuses meanwhile. One that a delete is removing is waited for, then named
+    missing (CollectionNotFound), never half-read."""
+    with engine.connect() as conn:
+        first = require(conn, name)
+    with held(engine, Lock.USE, first.id, shared=True):
+        with engine.connect() as conn:
+            found = find(conn, name)
+            if found is None or found.id != first.id:  # deleted while this one waited
+                raise CollectionNotFound(name, names(conn))
+        yield found
 
 
 USABLE = "status <> 'failed'"

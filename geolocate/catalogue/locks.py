@@ -29,6 +29,9 @@ class Lock(IntEnum):
     # alone; reading the schema's state shares it (the drift check reads view definitions
     # that a re-apply drops and recreates).
     SCHEMA = 0x736368
+    # 'use': a collection being queried or evaluated (key: the collection id). Every
+    # Localizer and evaluation shares it; `collections delete` takes it alone.
+    USE = 0x757365
 
 
 def try_lock(conn: DB, kind: Lock, key: int, *, shared: bool = False) -> bool:

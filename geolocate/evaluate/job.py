@@ -76,6 +76,25 @@ def run_evaluation(
         raise InvalidOption(
             "queries", source, "holds no usable query (photos need EXIF GPS or a manifest row)"
         )
+    with collections.in_use(ws.engine, ws.collection):  # no delete under the run
+        return _run(ws, cases, source, skipped, options, progress, label, out_dir, plot_dir,
+                    with_plots, extra_params, overwrite)  # fmt: skip
+
+
+def _run(
+    ws: Workspace,
+    cases: list[QueryCase],
+    source: str,
+    skipped: list[RejectedItem],
+    options: EvalOptions,
+    progress: Progress,
+    label: str | None,
+    out_dir: Path | None,
+    plot_dir: Path | None,
+    with_plots: bool,
+    extra_params: dict[str, Any] | None,
+    overwrite: bool,
+) -> EvaluationJob:
     with ws.engine.connect() as conn:
         col = collections.require(conn, ws.collection)
         search = options.query.search

@@ -1,7 +1,8 @@
 """Delete a collection: its rows, cells, indexes, evaluation runs, feature shards and folders.
 
-The collection's locks are taken first — its feature shards (:data:`Lock.SHARDS`, held
-shared by every ingest), its cell builds (:data:`Lock.CELLS`) and the index build of each
+The collection's locks are taken first — its use (:data:`Lock.USE`, held shared by every
+query, evaluation and calibration), its feature shards (:data:`Lock.SHARDS`, held shared
+by every ingest), its cell builds (:data:`Lock.CELLS`) and the index build of each
 of its cells (:data:`Lock.INDEX`) — all exclusively and without waiting: while another job
 holds one, nothing is deleted and the error names that job. The rows go in one
 transaction; the files after it commits (a crash in between leaves only files that no row
@@ -24,7 +25,11 @@ from geolocate.errors import CollectionBusy, CollectionNotFound
 from geolocate.features.store import shard_folder
 from geolocate.index.build import index_folder
 
-_JOBS = {Lock.SHARDS: "an ingest", Lock.CELLS: "a cells build or update"}
+_JOBS = {
+    Lock.USE: "a query, an evaluation, a calibration or a server",
+    Lock.SHARDS: "an ingest",
+    Lock.CELLS: "a cells build or update",
+}
 
 
 @dataclass
@@ -77,7 +82,7 @@ def _locked(engine: Engine, col: Collection, cell_ids: list[int]) -> Iterator[No
     """Hold every lock of the collection exclusively, or raise CollectionBusy at once."""
     with engine.connect() as lock_conn, ExitStack() as held:
         conn = lock_conn.execution_options(isolation_level="AUTOCOMMIT")
-        wanted = [(Lock.SHARDS, col.id), (Lock.CELLS, col.id)]
+        wanted = [(Lock.USE, col.id), (Lock.SHARDS, col.id), (Lock.CELLS, col.id)]
         wanted += [(Lock.INDEX, cell) for cell in cell_ids]
         for kind, key in wanted:
             if not locks.try_lock(conn, kind, key):

@@ -60,8 +60,17 @@ class Localizer:
         self.engine = ws.engine
         self.data_dir = ws.data_dir
         self.by_cells = options.search.placement == "cells"
+        self._stack = ExitStack()  # what close() ends: the collection's use, the searcher
+        try:
+            self._open(ws, options, cell_set_id)
+        except BaseException:
+            self._stack.close()
+            raise
+
+    def _open(self, ws: Workspace, options: QueryOptions, cell_set_id: int | None) -> None:
+        # Held until close(): `collections delete` refuses while this Localizer may query.
+        self.collection = self._stack.enter_context(collections.in_use(ws.engine, ws.collection))
         with ws.engine.connect() as conn:
-            self.collection = collections.require(conn, ws.collection)
             self.collection.require_features()
             self.cell_set_id = self._check_cells(conn, cell_set_id) if self.by_cells else None
             self.coarse_cell, self.setup_notes = self._coarse(conn, options)
@@ -76,7 +85,6 @@ class Localizer:
         self.max_features = self.collection.max_features
         if options.verify not in VERIFY:
             raise InvalidOption("verify", options.verify, f"must be one of {', '.join(VERIFY)}")
-        self._stack = ExitStack()
         self.searcher = open_searcher(
             ws,
             self.collection.id,
