@@ -19,7 +19,9 @@ from alembic.util.exc import CommandError
 from sqlalchemy import Connection, Engine, text
 from sqlalchemy.exc import OperationalError
 
-from geolocate.errors import SchemaError
+from geolocate.catalogue import locks
+from geolocate.catalogue.locks import Lock, held
+from geolocate.errors import CatalogueBusy, SchemaError
 
 # Bookkeeping of the schema itself: rewritten by every migration, never user data.
 BOOKKEEPING = frozenset({"alembic_version", "schema_sql_files"})
@@ -188,19 +190,37 @@ def plan(engine: Engine, revision: str) -> Loss:
 def downgrade(engine: Engine, revision: str, *, allow_loss: bool) -> Loss:
     """Downgrade to ``revision``; refuse (SchemaError) if it deletes data, unless allowed.
 
-    The plan and the downgrade are two transactions: rows written between them are
-    dropped too, which only matters to a job that runs during a deliberate downgrade.
+    Refused (CatalogueBusy) while a job writes the catalogue; none can start until the
+    downgrade ends, so the plan's count of what is lost is what the downgrade deletes.
     """
-    loss = plan(engine, revision)
-    if not loss.empty and not allow_loss:
-        raise SchemaError(
-            f"downgrading to {revision} would delete {loss.describe()}: "
-            "re-run with --yes to delete them"
-            + (f" (and {len(loss.files)} files they name)" if loss.files else "")
-        )
-    with engine.connect() as conn, conn.begin(), _lock_timeout(conn):
-        _run(conn, revision)
+    with _alone(engine), held(engine, Lock.SCHEMA, 0):
+        loss = plan(engine, revision)
+        if not loss.empty and not allow_loss:
+            raise SchemaError(
+                f"downgrading to {revision} would delete {loss.describe()}: "
+                "re-run with --yes to delete them"
+                + (f" (and {len(loss.files)} files they name)" if loss.files else "")
+            )
+        with engine.connect() as conn, conn.begin(), _lock_timeout(conn):
+            _run(conn, revision)
     return loss
+
+
+@contextmanager
+def _alone(engine: Engine) -> Iterator[None]:
+    """The catalogue's write lock alone, or CatalogueBusy at once: a job between two of its
+    transactions holds no table lock, and would meet columns dropped under it."""
+    with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+        if not locks.try_lock(conn, Lock.WRITE, 0):
+            pids = ", ".join(map(str, locks.holders(conn, Lock.WRITE, 0))) or "?"
+            raise CatalogueBusy(
+                f"geolocate jobs are writing the catalogue (PostgreSQL pid {pids}): nothing "
+                "was downgraded; let them finish, then downgrade again"
+            )
+        try:
+            yield
+        finally:
+            locks.unlock(conn, Lock.WRITE, 0)
 
 
 def remove_files(data_dir: Path, paths: tuple[str, ...]) -> list[Path]:

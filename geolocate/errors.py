@@ -133,6 +133,12 @@ class WorkerSetupError(ClusterError):
     """A Dask worker cannot see the data folder or the database; names the worker and what."""
 
 
+class CatalogueBusy(GeolocateError):
+    """Jobs are writing the catalogue: a schema downgrade would break them."""
+
+    exit_code = 3
+
+
 class CollectionBusy(GeolocateError):
     """Another job (an ingest, a cell build, an index build) holds the collection's lock."""
 

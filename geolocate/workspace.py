@@ -3,14 +3,22 @@ collection. A stage also takes a frozen config, decides itself what is already d
 reports progress through one :data:`~geolocate.progress.Progress` callback, and returns a
 report."""
 
+import functools
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Concatenate, ParamSpec, TypeVar
 
 from sqlalchemy import Engine
 
 from geolocate.catalogue import collections
 from geolocate.catalogue.collections import Collection
+from geolocate.catalogue.locks import Lock, held
 from geolocate.config import Settings
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -49,3 +57,28 @@ class Workspace:
         """The collection, or CollectionNotFound (the same error from every stage)."""
         with self.engine.connect() as conn:
             return collections.require(conn, self.collection)
+
+
+@contextmanager
+def writing(engine: Engine) -> Iterator[None]:
+    """Hold the catalogue for a job that writes it (Lock.WRITE, shared): `db downgrade`
+    refuses meanwhile. Once held, the schema is checked again: a downgrade that ran after
+    this process opened the catalogue stops the job with one line, before it writes."""
+    from geolocate import schema
+
+    with held(engine, Lock.WRITE, 0, shared=True):
+        schema.require_current(engine)
+        yield
+
+
+def writes(
+    stage: Callable[Concatenate[Workspace, P], R],
+) -> Callable[Concatenate[Workspace, P], R]:
+    """A stage that writes the catalogue runs :func:`writing` its workspace's engine."""
+
+    @functools.wraps(stage)
+    def run(ws: Workspace, /, *args: P.args, **kwargs: P.kwargs) -> R:
+        with writing(ws.engine):
+            return stage(ws, *args, **kwargs)
+
+    return run

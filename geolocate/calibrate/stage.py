@@ -33,7 +33,7 @@ from geolocate.progress import Event, Progress, note, silent
 from geolocate.query.batch import localize_batch
 from geolocate.query.calibrated import FEATURES, Calibration
 from geolocate.query.pipeline import Localizer, QueryOptions
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 TASK = "calibrating"
 MIN_EACH = 3  # right and wrong answers needed to fit anything
@@ -96,6 +96,7 @@ class CalibrationReport:
     answers: list[Answer]
 
 
+@writes
 def calibrate(
     ws: Workspace, options: CalibrateOptions, progress: Progress = silent
 ) -> CalibrationReport:

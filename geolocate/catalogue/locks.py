@@ -14,7 +14,7 @@ from enum import IntEnum
 
 from sqlalchemy import Engine
 
-from geolocate.catalogue.sql import DB, one, scalar
+from geolocate.catalogue.sql import DB, one, rows, scalar
 from geolocate.errors import GeolocateError
 
 
@@ -32,6 +32,10 @@ class Lock(IntEnum):
     # 'use': a collection being queried or evaluated (key: the collection id). Every
     # Localizer and evaluation shares it; `collections delete` takes it alone.
     USE = 0x757365
+    # 'wrt': the catalogue being written (key 0). Every job that writes it shares it for its
+    # run (ingest, features, cells, indexes, evaluate, calibrate, delete, gc); `db
+    # downgrade` takes it alone without waiting, so it never drops a column under one.
+    WRITE = 0x777274
 
 
 def try_lock(conn: DB, kind: Lock, key: int, *, shared: bool = False) -> bool:
@@ -60,6 +64,17 @@ def holder(conn: DB, kind: Lock, key: int) -> tuple[int, datetime] | None:
         {"k": int(kind), "c": key},
     )
     return None if row is None else (int(row.pid), row.backend_start)
+
+
+def holders(conn: DB, kind: Lock, key: int) -> list[int]:
+    """PostgreSQL pids of every session holding the lock."""
+    found = rows(
+        conn,
+        "SELECT DISTINCT pid FROM pg_locks WHERE locktype = 'advisory' "
+        "AND classid = %(k)s::oid AND objid = %(c)s::oid AND granted ORDER BY pid",
+        {"k": int(kind), "c": key},
+    )
+    return [int(r.pid) for r in found]
 
 
 def describe_holder(conn: DB, kind: Lock, key: int) -> str:

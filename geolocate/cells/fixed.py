@@ -18,7 +18,7 @@ from geolocate.cells.geometry import grid_offsets
 from geolocate.cells.points import Circle, Scratch, StagedPoints, Workers
 from geolocate.errors import InvalidOption
 from geolocate.progress import Progress, note, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 MAX_CELLS = 500_000
 ALL = 2**31 - 1
@@ -79,6 +79,7 @@ def lattice_candidates(raw: Any, source_sql: str, radius: float, spacing: float)
     return [Circle(int(i) * spacing, int(j) * spacing, radius) for i, j in rows]
 
 
+@writes
 def build_fixed(
     ws: Workspace, options: FixedOptions, progress: Progress = silent, *, overwrite: bool = False
 ) -> BuildReport:

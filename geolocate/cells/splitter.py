@@ -28,7 +28,7 @@ from geolocate.cells.geometry import (
 from geolocate.cells.points import Circle, Scratch, StagedPoints, Workers
 from geolocate.errors import EmptyCollection, InvalidOption
 from geolocate.progress import Progress, note, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 COUNTS = ("images", "features")
 MAX_DEPTH = 60
@@ -189,6 +189,7 @@ def split(
     return leaves, levels
 
 
+@writes
 def build_dynamic(
     ws: Workspace, options: DynamicOptions, progress: Progress = silent, *, overwrite: bool = False
 ) -> BuildReport:

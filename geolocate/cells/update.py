@@ -36,11 +36,12 @@ from geolocate.cells.points import scratch as make_scratch
 from geolocate.cells.splitter import split
 from geolocate.progress import Progress, note, silent
 from geolocate.words import plural
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 UNLIMITED = 2**31 - 2
 
 
+@writes
 def update(ws: Workspace, progress: Progress = silent) -> BuildReport:
     """Add the collection's new images to its current cell set, as a new version."""
     t0 = time.perf_counter()

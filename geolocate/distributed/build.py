@@ -43,7 +43,7 @@ from geolocate.errors import CellBuildBusy, EmptyCollection, InvalidOption
 from geolocate.index.flann import CorruptIndex
 from geolocate.index.flann import verify as verify_files
 from geolocate.progress import Event, Progress, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 TASK = "building partitions"
 
@@ -152,6 +152,7 @@ def _top_tree(
     return digest
 
 
+@writes
 def build_partition_set(
     ws: Workspace,
     site: Site,

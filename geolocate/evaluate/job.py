@@ -22,7 +22,7 @@ from geolocate.index import build as index_build
 from geolocate.index import coarse
 from geolocate.progress import Progress, note, silent
 from geolocate.words import plural
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 
 @dataclass
@@ -44,6 +44,7 @@ class EvaluationJob:
         )
 
 
+@writes
 def run_evaluation(
     ws: Workspace,
     queries: Path | list[QueryCase],

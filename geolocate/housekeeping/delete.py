@@ -24,6 +24,7 @@ from geolocate.catalogue.locks import Lock
 from geolocate.errors import CollectionBusy, CollectionNotFound
 from geolocate.features.store import shard_folder
 from geolocate.index.build import index_folder
+from geolocate.workspace import writing
 
 _JOBS = {
     Lock.USE: "a query, an evaluation, a calibration or a server",
@@ -57,7 +58,7 @@ def delete_collection(engine: Engine, data_dir: Path, name: str) -> Removed:
             raise CollectionNotFound(name, collections.names(conn))
         found = collections.footprint(conn, col)
     removed = Removed(name)
-    with _locked(engine, col, found.cell_ids), engine.begin() as conn:
+    with writing(engine), _locked(engine, col, found.cell_ids), engine.begin() as conn:
         removed.rows = collections.delete(conn, col)
     shards = shard_folder(data_dir, col.id)
     removed.files["feature shards"] = _count(shards, "*.npy")

@@ -34,6 +34,7 @@ from geolocate.catalogue import locks
 from geolocate.catalogue.locks import Lock
 from geolocate.catalogue.sql import rows
 from geolocate.features.store import ORPHAN_AGE_S
+from geolocate.workspace import writing
 
 GRACE_S = ORPHAN_AGE_S  # a file younger than this may belong to a job still committing
 
@@ -90,6 +91,11 @@ def collect(
     engine: Engine, data_dir: Path, *, dry_run: bool = False, grace_s: float = GRACE_S
 ) -> GcReport:
     """Find (and unless ``dry_run`` remove) what no row points to; what was found and done."""
+    with writing(engine):  # no downgrade under the sweep
+        return _collect(engine, data_dir, dry_run, grace_s)
+
+
+def _collect(engine: Engine, data_dir: Path, dry_run: bool, grace_s: float) -> GcReport:
     report = GcReport(dry_run, grace_s)
     with engine.connect() as plain:
         conn = plain.execution_options(isolation_level="AUTOCOMMIT")

@@ -36,7 +36,7 @@ from geolocate.index.folder import verify as verify_files
 from geolocate.index.gather import gather
 from geolocate.parallel import Pool, exit_if_orphaned, workers_or_all
 from geolocate.progress import Event, Progress, note, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 if TYPE_CHECKING:
     from geolocate.distributed.executor import Executor
@@ -167,6 +167,7 @@ def plan(ws: Workspace, options: IndexOptions) -> list[tuple[int, str]]:
         return todo
 
 
+@writes
 def build_indexes(
     ws: Workspace,
     options: IndexOptions,

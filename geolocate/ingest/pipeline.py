@@ -39,7 +39,7 @@ from geolocate.ingest.worker import (
 )
 from geolocate.parallel import Pool, workers_or_all
 from geolocate.progress import Event, Progress, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -48,6 +48,7 @@ EXTRACT_CHUNK = 512  # photos scanned ahead of extraction
 POSITIONS_CHUNK = 100_000  # rows per staging COPY and transaction (positions of folders)
 
 
+@writes
 def ingest(
     ws: Workspace, sources: list[Path], options: IngestOptions, progress: Progress = silent
 ) -> IngestSummary:
@@ -101,6 +102,7 @@ def _settle_upright(ws: Workspace, options: IngestOptions, summary: IngestSummar
     return summary
 
 
+@writes
 def extract_pending(
     ws: Workspace, options: IngestOptions, progress: Progress = silent
 ) -> IngestSummary:

@@ -31,7 +31,7 @@ from geolocate.hashing import file_sha256, sha256_hex
 from geolocate.ingest.catalogue import register_shard
 from geolocate.parallel import Pool
 from geolocate.progress import Event, Progress, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 BATCH = 64  # images per new shard and transaction, as ingest's default --batch-size
 
@@ -118,6 +118,7 @@ def _writing(engine: Engine, collection_id: int) -> Iterator[None]:
             locks.unlock(lock, Lock.SHARDS, collection_id, shared=True)
 
 
+@writes
 def repair(ws: Workspace, workers: int = 1, progress: Progress = silent) -> RepairReport:
     """Re-extract every image of damaged or missing shards; see the module docstring."""
     engine, data_dir, collection = ws.engine, ws.data_dir, ws.collection
