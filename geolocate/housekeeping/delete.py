@@ -1,7 +1,8 @@
 """Delete a collection: its rows, cells, indexes, evaluation runs, feature shards and folders.
 
-The collection's locks are taken first — its feature shards (:data:`Lock.SHARDS`, held
-shared by every ingest), its cell builds (:data:`Lock.CELLS`) and the index build of each
+The collection's locks are taken first — its use (:data:`Lock.USE`, held shared by every
+query, evaluation and calibration), its feature shards (:data:`Lock.SHARDS`, held shared
+by every ingest), its cell builds (:data:`Lock.CELLS`) and the index build of each
 of its cells (:data:`Lock.INDEX`) — all exclusively and without waiting: while another job
 holds one, nothing is deleted and the error names that job. The rows go in one
 transaction; the files after it commits (a crash in between leaves only files that no row
@@ -23,8 +24,13 @@ from geolocate.catalogue.locks import Lock
 from geolocate.errors import CollectionBusy, CollectionNotFound
 from geolocate.features.store import shard_folder
 from geolocate.index.build import index_folder
+from geolocate.workspace import writing
 
-_JOBS = {Lock.SHARDS: "an ingest", Lock.CELLS: "a cells build or update"}
+_JOBS = {
+    Lock.USE: "a query, an evaluation, a calibration or a server",
+    Lock.SHARDS: "an ingest",
+    Lock.CELLS: "a cells build or update",
+}
 
 
 @dataclass
@@ -53,7 +59,7 @@ def delete_collection(engine: Engine, data_dir: Path, name: str) -> Removed:
             raise CollectionNotFound(name, collections.names(conn))
         found = collections.footprint(conn, col)
     removed = Removed(name)
-    with _locked(engine, col, found.cell_ids), engine.begin() as conn:
+    with writing(engine), _locked(engine, col, found.cell_ids), engine.begin() as conn:
         removed.rows = collections.delete(conn, col)
     removed.files["feature shards"] = _remove(removed, shard_folder(data_dir, col.id), "*.npy")
     removed.files["index folders"] = _remove(removed, index_folder(data_dir, col.id), "*")
@@ -73,7 +79,7 @@ def _locked(engine: Engine, col: Collection, cell_ids: list[int]) -> Iterator[No
     """Hold every lock of the collection exclusively, or raise CollectionBusy at once."""
     with engine.connect() as lock_conn, ExitStack() as held:
         conn = lock_conn.execution_options(isolation_level="AUTOCOMMIT")
-        wanted = [(Lock.SHARDS, col.id), (Lock.CELLS, col.id)]
+        wanted = [(Lock.USE, col.id), (Lock.SHARDS, col.id), (Lock.CELLS, col.id)]
         wanted += [(Lock.INDEX, cell) for cell in cell_ids]
         for kind, key in wanted:
             if not locks.try_lock(conn, kind, key):
