@@ -34,6 +34,7 @@ from geolocate.ingest.exif import gps_position
 from geolocate.ingest.sources import IMAGE_SUFFIXES
 from geolocate.progress import Event
 from geolocate.query import prior as priors
+from geolocate.query.answer import answer
 from geolocate.query.draw import save_matches
 from geolocate.query.match import DEFAULT_MAX_DIST_SQ, MatchParams
 from geolocate.query.pipeline import DEFAULT_MEMORY_BUDGET, Localizer, QueryOptions, QueryResult
@@ -179,7 +180,7 @@ def query(
                 progress(Event(TASK, advance=1))
             drawn = _draw(localizer, path, result, output, batch is not None)
             if as_json:
-                typer.echo(jsonio.dumps({**result.as_dict(explain), "matches_png": drawn}))
+                typer.echo(jsonio.dumps(answer(result, explain, matches_png=drawn).document()))
             else:
                 _print(result, explain, drawn)
         for retry in localizer.retries:

@@ -38,7 +38,7 @@ from geolocate.query.result import DEFAULT_MEMORY_BUDGET as DEFAULT_MEMORY_BUDGE
 from geolocate.query.result import VERIFY
 from geolocate.query.result import QueryOptions as QueryOptions
 from geolocate.query.result import QueryResult as QueryResult
-from geolocate.query.searchers import open_searcher
+from geolocate.query.searchers import LocalCells, open_searcher
 from geolocate.query.verify import StopRule, pool_candidates, verify_pooled
 from geolocate.workspace import Workspace
 
@@ -91,15 +91,20 @@ class Localizer:
         self._image_cells: dict[int, list[int]] | None = None
 
     def localize(
-        self, photo: Path, prior: Prior | None = None, exclude: frozenset[int] = frozenset()
+        self,
+        photo: Path,
+        prior: Prior | None = None,
+        exclude: frozenset[int] = frozenset(),
+        top: int | None = None,
     ) -> QueryResult:
-        """Where ``photo`` was taken; database images in ``exclude`` are never candidates."""
+        """Where ``photo`` was taken; database images in ``exclude`` are never candidates;
+        ``top``: the results to rank (None: the options' own), as `query -k` asks."""
         t = time.perf_counter()
         query = extract(load_gray(photo, self.max_side).gray, self.max_features)
         if len(query) == 0:
             raise RejectedItem("no-features", f"{photo}: SIFT finds no features in it")
         return self.localize_features(
-            query, str(photo), prior, exclude, {"features": time.perf_counter() - t}
+            query, str(photo), prior, exclude, {"features": time.perf_counter() - t}, top
         )
 
     def localize_features(
@@ -109,9 +114,11 @@ class Localizer:
         prior: Prior | None = None,
         exclude: frozenset[int] = frozenset(),
         timings: dict[str, float] | None = None,
+        top: int | None = None,
     ) -> QueryResult:
         """Localize features already extracted (FEATURE_DTYPE, the collection's settings):
         a database image's stored ones, for the calibration."""
+        top = self.options.top if top is None else top
         timings = dict(timings or {})
         notes: list[str] = []
         t = time.perf_counter()
@@ -152,7 +159,7 @@ class Localizer:
             self._ransac_runs = sum(len(v.candidates) for v in searched.values())
             places = self._places(sorted(verified), prior)
         else:
-            verified, places = self._verify_pooled(query, searched, prior)
+            verified, places = self._verify_pooled(query, searched, prior, top)
         timings["verify"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -169,7 +176,7 @@ class Localizer:
             prior=prior.describe() if prior else None,
             n_features=len(query),
             cells=cells,
-            ranked=ranked[: self.options.top],
+            ranked=ranked[:top],
             estimate=est,
             timings=timings,
             cell_stats=stats,
@@ -201,13 +208,13 @@ class Localizer:
         return dict(zip(cells, found, strict=True))
 
     def _verify_pooled(
-        self, query: np.ndarray, searched: dict[int, CellVotes], prior: Prior | None
+        self, query: np.ndarray, searched: dict[int, CellVotes], prior: Prior | None, top: int
     ) -> tuple[dict[int, tuple[ImageMatch, list[int]]], dict[int, Place]]:
         pooled = pool_candidates(searched)
         worth = [c for c in pooled if c.votes >= self.options.pool.min_inliers]
         places = self._places(sorted(c.image_id for c in worth), prior)
         rule = StopRule(
-            top=self.options.top,
+            top=top,
             min_inliers=self.options.pool.min_inliers,
             consistent_m=self.options.pool.consistent_m,
             exhaustive=self.options.exhaustive,
@@ -281,6 +288,25 @@ class Localizer:
                 prior.geojson if prior else None,
                 prior.radius_m if prior else 0.0,
             )
+
+    def warm(self) -> list[str]:
+        """Load and verify every index a query of this collection may search (its cells and
+        the coarse index) before the first query; notes on what could not be."""
+        if not isinstance(self.searcher, LocalCells):  # a cluster keeps them on its workers
+            return ["indexes load where they are searched (on the workers), at first use"]
+        assert self.cell_set_id is not None
+        with self.engine.connect() as conn:
+            cells = [c for c, _ in cellsets.cells(conn, self.cell_set_id)]
+            indexed = sorted(cellsets.indexed(conn, cells))
+        notes: list[str] = []
+        wanted = [*([self.coarse_cell] if self.coarse_cell is not None else []), *indexed]
+        resident = self.searcher.warm(wanted, notes)
+        if resident < len(wanted):
+            notes.append(
+                f"{resident} of {len(wanted)} indexes fit the memory budget; the rest load "
+                "when a query needs them"
+            )
+        return notes
 
     @property
     def retries(self) -> list[str]:

@@ -112,3 +112,14 @@ def _check(lat: float, lon: float, text: str) -> None:
         check_position(lat, lon, f"prior {text!r}")
     except RejectedItem as exc:
         raise ConfigError(str(exc)) from None
+
+
+def from_text(text: str, where: str = "prior") -> Prior:
+    """Any of the command line's forms in one text (the API's ``prior`` field): a GeoJSON
+    object, ``WEST,SOUTH,EAST,NORTH`` (four numbers) or ``LAT,LON,RADIUS_M`` (three)."""
+    stripped = text.strip()
+    if stripped.startswith("{"):
+        return Prior(json.dumps(geojson.parse(stripped, where)), 0.0, "GeoJSON")
+    if stripped.count(",") == 3:
+        return bbox(stripped)
+    return circle(stripped)

@@ -151,6 +151,13 @@ class LocalCells:
     def retries(self) -> list[str]:
         return []
 
+    def warm(self, cells: list[int], notes: list[str]) -> int:
+        """Load (verified, a damaged one rebuilt) the indexes of ``cells`` into the cache,
+        as far as the memory budget holds them; how many are resident."""
+        for cell_id in cells:
+            self._index(cell_id, notes)
+        return len(self.cache)
+
     def _index(self, cell_id: int, notes: list[str]) -> LoadedIndex:
         def load() -> LoadedIndex:
             try:

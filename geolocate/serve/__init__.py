@@ -1,0 +1,1 @@
+"""`geolocate serve`: localization as an HTTP service, a thin shell beside the CLI."""
