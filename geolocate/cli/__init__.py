@@ -26,6 +26,7 @@ app = typer.Typer(
     "  geolocate calibrate -c lund         learn the confidence from the collection's photos\n"
     "  geolocate evaluate -c lund --queries DIR  recall within 80 m @k on known positions\n"
     "  geolocate report 3 -o DIR           an HTML page of evaluation run 3\n"
+    "  geolocate serve -c lund             an HTTP API (and map page) on the indexes\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
     "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
@@ -83,6 +84,7 @@ from geolocate.cli import index as _index  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import report as _report  # noqa: E402
+from geolocate.cli import serve as _serve  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
@@ -97,6 +99,7 @@ app.command("calibrate")(_calibrate.calibrate)
 app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)
 app.command("demo")(_demo.demo)
+app.command("serve")(_serve.serve)
 app.add_typer(_synth.app, name="synth")
 
 

@@ -137,7 +137,7 @@ class Runtime:
         self.engine.dispose()
 
 
-def open_runtime(settings: ServeSettings) -> Runtime:
+def open_runtime(settings: ServeSettings, quiet: bool = False) -> Runtime:
     """Open the catalogue and a Localizer per collection served; with ``warm``, load and
     verify their indexes. A collection named with -c must be ready; without -c every
     ready one is served and the others are listed with their reason."""
@@ -167,7 +167,7 @@ def open_runtime(settings: ServeSettings) -> Runtime:
         stack.close()
         engine.dispose()
         raise
-    for line in [*notes, *(f"not served: {why}" for why in unready.values())]:
+    for line in [] if quiet else [*notes, *(f"not served: {why}" for why in unready.values())]:
         print(f"note: {line}", file=sys.stderr, flush=True)
     queue = QueryQueue(settings.max_queue, settings.timeout_s)
     return Runtime(settings, engine, localizers, unready, queue, notes, stack)

@@ -140,4 +140,4 @@ def _meets(geometry: dict[str, Any], box: tuple[float, float, float, float]) -> 
     ring = geometry["coordinates"][0]
     xs, ys = [p[0] for p in ring], [p[1] for p in ring]
     w, s, e, n = box
-    return min(xs) <= e and max(xs) >= w and min(ys) <= n and max(ys) >= s
+    return bool(min(xs) <= e and max(xs) >= w and min(ys) <= n and max(ys) >= s)
