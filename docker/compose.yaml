@@ -5,6 +5,7 @@
 #   docker compose run --rm geolocate ingest /photos -c mine
 #   docker compose run --rm geolocate index build -c mine --placement dkdt -m 4
 #   docker compose run --rm geolocate evaluate -c mine --queries /photos -o /output/run
+#   GEOLOCATE_API_TOKEN=... docker compose up serve  # the HTTP API on 127.0.0.1:8000
 # /photos is ./photos of the repository root (read-only), /output is ./output; set
 # GEOLOCATE_PHOTOS and GEOLOCATE_OUTPUT to mount other folders.
 x-geolocate: &geolocate
@@ -68,6 +69,34 @@ services:
       db:
         condition: service_healthy
       scheduler:
+        condition: service_started
+
+  serve:
+    <<: *geolocate
+    profiles: ["serve"]  # started by `docker compose --profile serve up` or `up serve`
+    environment:
+      <<: *env
+      GEOLOCATE_DASK_SCHEDULER: tcp://scheduler:8786
+      # It listens on the container's network, so it needs a token (Authorization: Bearer);
+      # without one it stops at once, saying so.
+      GEOLOCATE_API_TOKEN: ${GEOLOCATE_API_TOKEN:-}
+    command: ["serve", "--host", "0.0.0.0", "--port", "8000", "--warm"]
+    ports:
+      - "127.0.0.1:8000:8000"  # this machine only; put a TLS proxy in front for others
+    healthcheck:
+      # /readyz: the catalogue answers, the indexes are verified, the workers have joined.
+      test: ["CMD", "python", "-c", "import os, urllib.request as u; u.urlopen(u.Request(
+        'http://127.0.0.1:8000/readyz', headers={'Authorization': 'Bearer '
+        + os.environ['GEOLOCATE_API_TOKEN']}), timeout=5)"]
+      interval: 5s
+      timeout: 6s
+      retries: 60
+    depends_on:
+      geolocate:
+        condition: service_completed_successfully
+      worker-1:
+        condition: service_started
+      worker-2:
         condition: service_started
 
 volumes:
