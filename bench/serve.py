@@ -7,16 +7,18 @@
 Over the same photos, without a prior and with a simulated GPS prior (a circle of
 ``--prior-m`` around a point drawn within it, as bench/latency.py), in this order:
 
-* **in-process**: one warm Localizer, the photos in turn (what `query --batch` does).
-* **R=1 C=1**: a real server with one root (``--warm``), one request at a time: the
-  HTTP path's own cost is its p50 minus in-process's.
+* **in-process** and **R=1 C=1**: one warm Localizer in this process (what `query
+  --batch` does) and a real server with one root (``--warm``), photo by photo in turn,
+  one request at a time: the HTTP path's own cost is the median of the paired
+  differences.
 * **R=1 C=C**, **R=2 C=C**: ``--requests`` requests at concurrency ``--concurrency``
   against one root and two roots behind one socket: queries/s and the ratio.
 * **overload**: one root with ``--max-queue 2`` at concurrency C: beyond the queue the
   server answers 503 at once; timeouts (past the client's 120 s) and crashes are counted.
 
 Everything runs on loopback, bounded by the request counts, and the servers are stopped
-(SIGTERM) before the next starts. Resident memory per root is read from /proc after its
+(SIGTERM) before the next starts; their request lines go to bench-serve.log in the data
+folder. Resident memory per root is read from /proc after its
 run. The city or Lund world is prepared once into ``--data-dir`` and reused.
 """
 
@@ -78,19 +80,32 @@ def prior_text(case: QueryCase, prior_m: float | None, i: int) -> str | None:
     return f"{lat},{lon},{prior_m:g}"
 
 
-def in_process(ws: Workspace, cases: list[QueryCase], prior_m: float | None) -> dict[str, float]:
+def paired(
+    ws: Workspace, url: str, cases: list[QueryCase], prior_m: float | None
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Each photo in-process, then the same photo over HTTP (one request at a time), in
+    turn: load that drifts during the run (a shared machine) hits both alike."""
     from geolocate.query import prior as priors
 
-    with Localizer(ws, QueryOptions()) as localizer:
-        times = []
+    inside, http = [], []
+    with Localizer(ws, QueryOptions()) as localizer, httpx.Client(timeout=120) as client:
+        for i, case in enumerate(cases):  # warm: the indexes it meets stay loaded
+            text = prior_text(case, prior_m, i)
+            localizer.localize(case.photo, priors.from_text(text) if text else None)
         for i, case in enumerate(cases):
             text = prior_text(case, prior_m, i)
-            prior = priors.from_text(text) if text else None
-            localizer.localize(case.photo, prior)  # warm: the indexes it meets stay loaded
             t = time.perf_counter()
-            localizer.localize(case.photo, prior)
-            times.append(time.perf_counter() - t)
-    return summary(times, sum(times), len(times), 0)
+            localizer.localize(case.photo, priors.from_text(text) if text else None)
+            inside.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            got = client.post(f"{url}/v1/collections/{ws.collection}/localize",
+                              files={"photo": (case.photo.name, case.photo.read_bytes())},
+                              data={} if text is None else {"prior": text})  # fmt: skip
+            assert got.status_code == 200, got.text
+            http.append(time.perf_counter() - t)
+    diff = statistics.median(h - i for h, i in zip(http, inside, strict=True)) * 1e3
+    n = len(cases)
+    return summary(inside, sum(inside), n, 0), summary(http, sum(http), n, 0, paired_ms=diff)
 
 
 def summary(
@@ -110,7 +125,9 @@ class Server:
     def __init__(self, settings: Settings, collection: str, roots: int, *extra: str) -> None:
         argv = [GEOLOCATE, "--data-dir", str(settings.data_dir), "serve", "-c", collection,
                 "--port", "0", "-j", str(roots), "--warm", "--timeout", "120", *extra]  # fmt: skip
-        self.process = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+        log = settings.data_dir / "bench-serve.log"  # the servers' request lines
+        with log.open("a") as handle:
+            self.process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=handle, text=True)
         assert self.process.stdout is not None
         self.url = self.process.stdout.readline().strip()
         if not self.url.startswith("http://127.0.0.1:"):
@@ -179,14 +196,16 @@ def main() -> None:
     memory: dict[str, list[float]] = {}
     for prior_m in (None, args.prior_m):
         label = "none" if prior_m is None else f"{prior_m:g} m"
-        say(f"prior {label}: in-process")
-        rows.append(("in-process", label, in_process(ws, cases, prior_m)))
-        for roots, conc, extra in ((1, 1, ()), (1, c, ()), (2, c, ())):
-            say(f"prior {label}: R={roots} C={conc}")
-            server = Server(settings, ws.collection, roots, *extra)
+        for roots in (1, 2):
+            server = Server(settings, ws.collection, roots)
             try:
-                rows.append((f"R={roots} C={conc}", label,
-                             load(server.url, ws.collection, cases, prior_m, n, conc)))  # fmt: skip
+                if roots == 1:
+                    say(f"prior {label}: in-process and R=1 C=1, photo by photo")
+                    inside, http = paired(ws, server.url, cases, prior_m)
+                    rows += [("in-process", label, inside), ("R=1 C=1", label, http)]
+                say(f"prior {label}: R={roots} C={c}")
+                rows.append((f"R={roots} C={c}", label,
+                             load(server.url, ws.collection, cases, prior_m, n, c)))  # fmt: skip
                 memory[f"R={roots}"] = server.rss_mb()
             finally:
                 server.stop()
@@ -203,13 +222,12 @@ def main() -> None:
     print(f"# geolocate serve, {cpu} cores, load {os.getloadavg()[0]:.1f} at the end")
     print(f"world: {ws.collection}, {len(cases)} query photos, {n} requests per server run\n")
     print("| arm | prior | requests | errors | p50 ms | p95 ms | q/s | q/s vs R=1 | "
-          "p50 over in-process |")  # fmt: skip
+          "HTTP over in-process, paired p50 |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|")
     for arm, prior, r in rows:
-        base = next(x for a, p, x in rows if p == prior and a == "in-process")
         one = next((x for a, p, x in rows if p == prior and a == f"R=1 C={c}"), None)
         vs = f"{r['qps'] / one['qps']:.2f}" if one and arm.startswith("R=2") else ""
-        over_ms = "" if arm == "in-process" else f"{r['p50_ms'] - base['p50_ms']:+.0f} ms"
+        over_ms = f"{r['paired_ms']:+.0f} ms" if "paired_ms" in r else ""
         print(f"| {arm} | {prior} | {r['n']:.0f} | {r['errors']:.0f} | {r['p50_ms']:.0f} | "
               f"{r['p95_ms']:.0f} | {r['qps']:.2f} | {vs} | {over_ms} |")  # fmt: skip
     print(f"\noverload: {over['refused']:.0f} of {n} refused with 503, {over['timeouts']:.0f} "
