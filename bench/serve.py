@@ -83,8 +83,9 @@ def prior_text(case: QueryCase, prior_m: float | None, i: int) -> str | None:
 def paired(
     ws: Workspace, url: str, cases: list[QueryCase], prior_m: float | None
 ) -> tuple[dict[str, float], dict[str, float]]:
-    """Each photo in-process, then the same photo over HTTP (one request at a time), in
-    turn: load that drifts during the run (a shared machine) hits both alike."""
+    """Each photo in-process and over HTTP (one request at a time), in turn, the first of
+    the two alternating: load that drifts during the run (a shared machine) hits both
+    alike."""
     from geolocate.query import prior as priors
 
     inside, http = [], []
@@ -94,15 +95,21 @@ def paired(
             localizer.localize(case.photo, priors.from_text(text) if text else None)
         for i, case in enumerate(cases):
             text = prior_text(case, prior_m, i)
-            t = time.perf_counter()
-            localizer.localize(case.photo, priors.from_text(text) if text else None)
-            inside.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            got = client.post(f"{url}/v1/collections/{ws.collection}/localize",
-                              files={"photo": (case.photo.name, case.photo.read_bytes())},
-                              data={} if text is None else {"prior": text})  # fmt: skip
-            assert got.status_code == 200, got.text
-            http.append(time.perf_counter() - t)
+
+            def here(case: QueryCase = case, text: str | None = text) -> None:
+                localizer.localize(case.photo, priors.from_text(text) if text else None)
+
+            def there(case: QueryCase = case, text: str | None = text) -> None:
+                got = client.post(f"{url}/v1/collections/{ws.collection}/localize",
+                                  files={"photo": (case.photo.name, case.photo.read_bytes())},
+                                  data={} if text is None else {"prior": text})  # fmt: skip
+                assert got.status_code == 200, got.text
+
+            # Which goes first alternates, so neither gains from following the other.
+            for fn, into in [(here, inside), (there, http)][:: 1 if i % 2 == 0 else -1]:
+                t = time.perf_counter()
+                fn()
+                into.append(time.perf_counter() - t)
     diff = statistics.median(h - i for h, i in zip(http, inside, strict=True)) * 1e3
     n = len(cases)
     return summary(inside, sum(inside), n, 0), summary(http, sum(http), n, 0, paired_ms=diff)
