@@ -21,6 +21,8 @@ from sqlalchemy.engine import URL
 from geolocate.config import Settings
 from geolocate.database import make_engine
 from geolocate.query.answer import Answer
+from geolocate.query.result import QueryOptions
+from geolocate.query.searchers import SearchOptions
 from geolocate.serve.app import create_app
 from geolocate.serve.settings import ServeSettings
 
@@ -256,3 +258,18 @@ def test_health_ready_config_docs_and_request_ids(client: TestClient) -> None:
     secret = str(client.app.state.settings.catalogue.database_url)  # type: ignore[attr-defined]
     for path in ("/readyz", "/v1/config", "/v1/collections", "/v1/collections/lund"):
         assert secret not in client.get(path).text
+
+
+def test_with_a_scheduler_the_workers_search_and_the_answer_is_the_same(
+    client: TestClient, world: Settings
+) -> None:
+    photo = query_photos()[1]
+    here = client.post(localize(client), **upload(photo)).json()
+    on_cluster = QueryOptions(search=SearchOptions(scheduler="local:1"))
+    with client_of(world, query=on_cluster) as clustered:
+        assert clustered.get("/readyz").json()["status"] == "ready"  # its worker has joined
+        there = clustered.post(localize(clustered), **upload(photo, explain="true")).json()
+        assert "scheduler" not in json.dumps(clustered.get("/v1/config").json())
+    assert [r["image_id"] for r in there["results"]] == [r["image_id"] for r in here["results"]]
+    assert there["estimate"] == here["estimate"]
+    assert there["explain"]["search"]["placement"] == "cells"
