@@ -39,6 +39,7 @@ import psutil
 
 from geolocate.cells import DynamicOptions, build_dynamic
 from geolocate.config import Settings
+from geolocate.errors import RejectedItem
 from geolocate.evaluate.runner import simulated_prior
 from geolocate.evaluate.truth import QueryCase, load_queries
 from geolocate.index.build import IndexOptions, build_indexes
@@ -70,6 +71,20 @@ def prepare(args: argparse.Namespace, settings: Settings) -> tuple[Workspace, Pa
     build_dynamic(ws, DynamicOptions(n_max=n_max))
     build_indexes(ws, IndexOptions(workers=0))
     return ws, manifest
+
+
+def usable(ws: Workspace, cases: list[QueryCase]) -> list[QueryCase]:
+    """The queries with features (a city's query facing open country has none)."""
+    kept = []
+    with Localizer(ws, QueryOptions()) as localizer:
+        for case in cases:
+            try:
+                localizer.localize(case.photo)
+            except RejectedItem as exc:
+                say(f"left out: {exc}")
+                continue
+            kept.append(case)
+    return kept
 
 
 def prior_text(case: QueryCase, prior_m: float | None, i: int) -> str | None:
@@ -197,7 +212,7 @@ def main() -> None:
 
     settings = Settings(data_dir=args.data_dir) if args.data_dir else Settings()
     ws, manifest = prepare(args, settings)
-    cases, _ = load_queries(manifest)
+    cases = usable(ws, load_queries(manifest)[0])
     c, n = args.concurrency, args.requests
     rows: list[tuple[str, str, dict[str, float]]] = []
     memory: dict[str, list[float]] = {}
