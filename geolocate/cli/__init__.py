@@ -27,6 +27,7 @@ app = typer.Typer(
     "  geolocate evaluate -c lund --queries DIR  recall within 80 m @k on known positions\n"
     "  geolocate report 3 -o DIR           an HTML page of evaluation run 3\n"
     "  geolocate ogc --port 8081           the GIS layers as OGC API - Features\n"
+    "  geolocate serve -c lund             an HTTP API (and map page) on the indexes\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
     "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
@@ -85,6 +86,7 @@ from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import ogc as _ogc  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import report as _report  # noqa: E402
+from geolocate.cli import serve as _serve  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
@@ -100,6 +102,7 @@ app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)
 app.command("ogc")(_ogc.ogc)
 app.command("demo")(_demo.demo)
+app.command("serve")(_serve.serve)
 app.add_typer(_synth.app, name="synth")
 
 

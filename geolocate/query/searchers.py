@@ -168,6 +168,14 @@ class LocalCells:
     def retries(self) -> list[str]:
         return []
 
+    def warm(self, cells: list[int], notes: list[str]) -> int:
+        """Load (verified, a damaged one rebuilt) the indexes of ``cells`` into the cache,
+        as far as the memory budget holds them; how many are resident."""
+        for cell_id in cells:
+            with self._index(cell_id, notes):
+                pass  # loaded and released: it stays resident while the budget allows
+        return len(self.cache)
+
     def _index(self, cell_id: int, notes: list[str]) -> AbstractContextManager[LoadedIndex]:
         """The cell's index, pinned in the cache while the block searches it."""
 
