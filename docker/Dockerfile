@@ -4,8 +4,10 @@
 #   docker run --rm -v geolocate-data:/data geolocate db status
 FROM python:3.11-slim-bookworm
 
+# libjs-leaflet: the map page of `geolocate serve` (Leaflet is never copied into the repo).
 RUN apt-get update \
  && apt-get install -y --no-install-recommends postgresql-15 postgresql-15-postgis-3 \
+    libjs-leaflet \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /src

@@ -33,7 +33,16 @@ if [ ${#need[@]} -gt 0 ] || ! have_postgis; then
 fi
 # Debian's package starts a system cluster on port 5432; geolocate never uses it.
 
-# Optional, for one test only (the report page in a browser): GEOLOCATE_BROWSER_TESTS=1.
+# The map page of `geolocate serve` uses Leaflet, installed as a system package (never
+# copied into this repository); without it the page says what to install.
+if [ ! -f /usr/share/javascript/leaflet/leaflet.js ] && command -v apt-get >/dev/null; then
+    echo "installing libjs-leaflet (the map page of geolocate serve)..."
+    { sudo_ apt-get update -q &&
+        sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+            libjs-leaflet; } || echo "libjs-leaflet not installed: the map page will say so" >&2
+fi
+
+# Optional, for the browser tests only (the report page, the map page): GEOLOCATE_BROWSER_TESTS=1.
 if [ "${GEOLOCATE_BROWSER_TESTS:-0}" = 1 ] && ! command -v chromium >/dev/null; then
     echo "installing chromium (GEOLOCATE_BROWSER_TESTS=1)..."
     sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
