@@ -22,6 +22,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from geolocate import __version__
 from geolocate.serve import problems
 from geolocate.serve.errors import Draining
+from geolocate.serve.page import mount_page
 from geolocate.serve.routes import collections, health, localize
 from geolocate.serve.runtime import Drain, open_runtime
 from geolocate.serve.settings import ServeSettings
@@ -56,6 +57,7 @@ def create_app(settings: ServeSettings, drain: Drain | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(collections.router, prefix="/v1")
     app.include_router(localize.router, prefix="/v1")
+    mount_page(app, tiles=settings.tiles, leaflet=settings.leaflet_dir)
     if settings.cors:
         app.add_middleware(
             CORSMiddleware,
