@@ -97,6 +97,8 @@ class Page:
             lambda m: m.type in ("error", "warning") and self.problems.append(m.text),
         )
         self.page.on("pageerror", lambda e: self.problems.append(str(e)))
+        self.requested: list[str] = []
+        self.page.on("request", lambda r: self.requested.append(r.url))
         self.page.goto(served.url + "/")
         # The collections are listed and the chosen one's cells are drawn.
         self.page.wait_for_function(
@@ -131,6 +133,9 @@ def test_a_lund_photo_is_placed_within_30_m(browser: Browser, served: Served) ->
     assert page.page.get_by_label("Collection").input_value() == LUND
     assert page.page.get_by_label("Radius (m)").is_visible()
     assert page.page.get_by_role("button", name="Localize").is_disabled()  # no photo yet
+    # No --tiles: nothing fetched from elsewhere, the vector layers over a scale bar.
+    assert page.page.locator(".leaflet-control-scale").is_visible()
+    assert page.page.locator(".leaflet-tile").count() == 0
     page.localize(shared_data() / LUND / "images" / name)
     page.shot("serve-page-wide.png")
 
@@ -160,6 +165,10 @@ def test_a_lund_photo_is_placed_within_30_m(browser: Browser, served: Served) ->
     assert document["results"][0]["rank"] == 1
     page.shot("serve-page-match.png")
     assert page.problems == []
+    # Everything came from this server: no CDN, no tiles, nothing else on the network.
+    elsewhere = [u for u in page.requested if not u.startswith((served.url, "blob:", "data:"))]
+    assert elsewhere == []
+    assert f"{served.url}/leaflet/leaflet.js" in page.requested
 
 
 def test_every_control_is_reached_by_the_keyboard(browser: Browser, served: Served) -> None:
