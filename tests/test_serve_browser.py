@@ -7,6 +7,7 @@ test dependency (`apt-get install chromium`; never `playwright install`): withou
 tests are skipped. GEOLOCATE_SCREENSHOT_DIR, when set, receives copies of the screenshots.
 """
 
+import base64
 import os
 import re
 import shutil
@@ -109,6 +110,23 @@ class Page:
         self.page.set_input_files("#photo", str(photo))
         self.page.wait_for_selector("#answer:not([hidden])", timeout=ANSWER_S * 1000)
 
+    def drop(self, photo: Path) -> None:
+        """Drop ``photo`` on the drop target, as a file dragged from the desktop."""
+        self.page.evaluate(
+            """([name, b64]) => {
+                const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+                const data = new DataTransfer();
+                data.items.add(new File([bytes], name, { type: "image/jpeg" }));
+                const target = document.getElementById("drop");
+                for (const type of ["dragenter", "dragover", "drop"]) {
+                    const init = { dataTransfer: data, bubbles: true };
+                    target.dispatchEvent(new DragEvent(type, init));
+                }
+            }""",
+            [photo.name, base64.b64encode(photo.read_bytes()).decode()],
+        )
+        self.page.wait_for_selector("#answer:not([hidden])", timeout=ANSWER_S * 1000)
+
     def shot(self, name: str, full_page: bool = False) -> Path:
         path = self.served.shots / name
         self.page.screenshot(path=str(path), full_page=full_page)
@@ -193,7 +211,7 @@ def test_a_prior_set_on_the_map_goes_with_the_query(browser: Browser, served: Se
     page.page.mouse.click(map_box["x"] + map_box["width"] / 2, map_box["y"] + map_box["height"] / 2)
     page.page.get_by_label("Radius (m)").fill("250")
     assert re.fullmatch(r"Prior: 55\.69\d+, 13\.19\d+, 250 m", page.page.inner_text("#prior-text"))
-    page.localize(shared_data() / LUND / "images" / "12.jpg")
+    page.drop(shared_data() / LUND / "images" / "12.jpg")
     href = page.page.get_attribute("#json-link", "href")
     document = page.page.evaluate("url => fetch(url).then(r => r.json())", href)
     assert document["prior"] is not None and "250" in document["prior"]
@@ -210,6 +228,22 @@ def test_an_unrelated_place_is_not_in_the_database(browser: Browser, served: Ser
     assert not page.page.locator("#where").is_visible()
     page.shot("serve-page-unknown-phone.png", full_page=True)
     assert page.problems == []
+
+
+def test_a_file_that_is_no_photo_gets_the_servers_message(
+    browser: Browser, served: Served, tmp_path: Path
+) -> None:
+    notes = tmp_path / "notes.jpg"
+    notes.write_text("not a photo at all\n")
+    page = Page(browser, served, WIDE)
+    page.page.set_input_files("#photo", str(notes))
+    status = page.page.locator("#status.error")
+    status.wait_for(timeout=ANSWER_S * 1000)
+    text = status.inner_text()
+    assert text.startswith("notes.jpg: ") and "(request " in text, text
+    assert not page.page.locator("#answer").is_visible()
+    # The browser itself logs the refused request; nothing else may go wrong.
+    assert [p for p in page.problems if "status of 415" not in p] == []
 
 
 def test_the_page_fits_a_phone(browser: Browser, served: Served) -> None:
