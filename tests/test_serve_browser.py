@@ -8,24 +8,30 @@ tests are skipped. GEOLOCATE_SCREENSHOT_DIR, when set, receives copies of the sc
 """
 
 import base64
+import io
+import math
 import os
 import re
 import shutil
 import socket
 import threading
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 import uvicorn
+from fastapi import FastAPI, Response
 from flow import metres
 from pgtools import short_tmpdir
 from photos import manifest, shared_data
+from PIL import Image
 from playwright.sync_api import Browser, sync_playwright
 from serve_world import LUND, lund_world
 from sqlalchemy.engine import URL
 
+from geolocate.config import Settings
 from geolocate.serve.app import create_app
 from geolocate.serve.page import find_leaflet
 from geolocate.serve.settings import ServeSettings
@@ -47,33 +53,56 @@ class Served:
     shots: Path
 
 
+@contextmanager
+def running(app: FastAPI) -> Iterator[str]:
+    """``app`` under uvicorn on 127.0.0.1 (an ephemeral port) in a thread; its URL."""
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    try:
+        for _ in range(600):
+            if server.started or not thread.is_alive():
+                break
+            threading.Event().wait(0.1)
+        assert server.started, "the server never started"
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+        sock.close()
+
+
 @pytest.fixture(scope="module")
-def served(module_db_url: URL, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
-    """A real server on 127.0.0.1 (an ephemeral port) over a Lund world; stopped after."""
+def lund(module_db_url: URL) -> Iterator[Settings]:
     data = short_tmpdir("gls-")
     try:
-        settings = ServeSettings(catalogue=lund_world(module_db_url, data), collections=[LUND])
-        server = uvicorn.Server(
-            uvicorn.Config(create_app(settings), log_level="warning", lifespan="on")
-        )
-        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        sock.bind(("127.0.0.1", 0))
-        thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-        thread.start()
-        try:
-            for _ in range(600):
-                if server.started or not thread.is_alive():
-                    break
-                threading.Event().wait(0.1)
-            assert server.started, "the server never started"
-            port = sock.getsockname()[1]
-            yield Served(f"http://127.0.0.1:{port}", tmp_path_factory.mktemp("screenshots"))
-        finally:
-            server.should_exit = True
-            thread.join(timeout=30)
-            sock.close()
+        yield lund_world(module_db_url, data)
     finally:
         shutil.rmtree(data, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def served(lund: Settings, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
+    """The real app over the Lund world, without --tiles."""
+    with running(create_app(ServeSettings(catalogue=lund, collections=[LUND]))) as url:
+        yield Served(url, tmp_path_factory.mktemp("screenshots"))
+
+
+def tile_server() -> tuple[FastAPI, list[str]]:
+    """A basemap on loopback: one grey PNG for every tile; the tiles asked for."""
+    buffer = io.BytesIO()
+    Image.new("RGB", (256, 256), (200, 200, 190)).save(buffer, "PNG")
+    png, asked = buffer.getvalue(), []
+    tiles = FastAPI()
+
+    @tiles.get("/{z}/{x}/{y}.png")
+    def tile(z: int, x: int, y: int) -> Response:
+        asked.append(f"{z}/{x}/{y}")
+        return Response(png, media_type="image/png")
+
+    return tiles, asked
 
 
 @pytest.fixture(scope="module")
@@ -256,3 +285,24 @@ def test_the_page_fits_a_phone(browser: Browser, served: Served) -> None:
     assert page.page.locator("#map").bounding_box()["width"] == PHONE["width"]  # type: ignore[index]
     page.shot("serve-page-phone.png", full_page=True)
     assert page.problems == []
+
+
+def test_with_tiles_the_basemap_comes_from_the_template(
+    browser: Browser, lund: Settings, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    tiles, asked = tile_server()
+    with running(tiles) as tile_url:
+        template = tile_url + "/{z}/{x}/{y}.png"
+        settings = ServeSettings(catalogue=lund, collections=[LUND], tiles=template)
+        with running(create_app(settings)) as url:
+            page = Page(browser, Served(url, tmp_path_factory.mktemp("tiled")), WIDE)
+            page.page.locator(".leaflet-tile-loaded").first.wait_for()
+            attribution = page.page.inner_text(".leaflet-control-attribution")
+            assert f"Tiles: {tile_url.removeprefix('http://')}" in attribution
+            assert page.problems == []
+    # The map asked for the tile under Lund at the zoom it settled on.
+    z = max(int(a.split("/")[0]) for a in asked)
+    lat, lon = math.radians(55.6989), 13.1949
+    x = int((lon + 180) / 360 * 2**z)
+    y = int((1 - math.asinh(math.tan(lat)) / math.pi) / 2 * 2**z)
+    assert z >= 15 and f"{z}/{x}/{y}" in asked
