@@ -31,12 +31,18 @@ def test_the_page_its_files_and_leaflet_are_served(tmp_path: Path) -> None:
     assert page.status_code == 200
     assert page.headers["content-type"].startswith("text/html")
     assert '<script src="/leaflet/leaflet.js"></script>' in page.text
-    assert '<script src="/static/app.js"></script>' in page.text
+    assert '<script type="module" src="/static/app.js"></script>' in page.text
     assert 'name="geolocate-tiles"' not in page.text  # no basemap unless asked
     assert web.get("/leaflet/leaflet.js").text == "/* the library */\n"
     assert web.get("/leaflet/images/layers.png").status_code == 200
     script = web.get("/static/app.js")
     assert script.status_code == 200 and "/v1/collections" in script.text
+    for name in ("dom.js", "answer.js"):  # the modules app.js imports
+        module = web.get(f"/static/{name}")
+        assert module.status_code == 200, name
+        # A module script is refused unless it is served as JavaScript.
+        kind = module.headers["content-type"].split(";")[0]
+        assert kind in ("text/javascript", "application/javascript"), name
     assert web.get("/static/app.css").status_code == 200
     # Only the static folder is served: not the module beside it.
     assert web.get("/static/../page.py").status_code == 404
