@@ -273,3 +273,21 @@ def test_with_a_scheduler_the_workers_search_and_the_answer_is_the_same(
     assert [r["image_id"] for r in there["results"]] == [r["image_id"] for r in here["results"]]
     assert there["estimate"] == here["estimate"]
     assert there["explain"]["search"]["placement"] == "cells"
+
+
+def test_with_ogc_the_gis_layers_are_served_under_ogc_behind_the_token(world: Settings) -> None:
+    """`serve --ogc`: one app — tipg's OGC API - Features at /ogc, guarded like the rest."""
+    with client_of(world, host="0.0.0.0", api_token="s3cret", ogc=True) as guarded:
+        assert_problem(guarded.get("/ogc/collections"), 401)
+        auth = {"Authorization": "Bearer s3cret"}
+        listed = guarded.get("/ogc/collections", headers=auth)
+        assert listed.status_code == 200, listed.text
+        ids = {c["id"] for c in listed.json()["collections"]}
+        assert {"gis.cells", "gis.images"} <= ids
+        items = guarded.get("/ogc/collections/gis.cells/items?collection=lund", headers=auth)
+        assert items.status_code == 200, items.text
+        features = items.json()["features"]
+        cells = guarded.get("/v1/collections/lund/cells", headers=auth).json()["features"]
+        assert len(features) == len(cells) > 1 and features[0]["geometry"]["type"] == "Polygon"
+        links = [link["href"] for link in items.json()["links"]]
+        assert all("/ogc/" in href for href in links), links  # tipg knows where it is mounted

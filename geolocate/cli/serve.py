@@ -95,6 +95,14 @@ def serve(
             show_default=False,
         ),
     ] = None,
+    ogc: Annotated[
+        bool,
+        typer.Option(
+            "--ogc",
+            help="Also serve the GIS layers (schema gis) as OGC API - Features under /ogc, "
+            "as `geolocate ogc` does alone.",
+        ),
+    ] = False,
     checks: Checks = MatchParams.checks,
     preselect: Preselect = MatchParams.preselect,
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
@@ -121,6 +129,7 @@ def serve(
       geolocate serve -c city -j 2 --max-queue 16 --timeout 30
       GEOLOCATE_API_TOKEN=s3cret geolocate serve --host 0.0.0.0 --cors https://maps.example.org
       geolocate serve -c lund --placement dkdt --scheduler cluster
+      geolocate serve -c lund --ogc   # and ogrinfo OAPIF:http://127.0.0.1:8000/ogc/
     """
     from geolocate.serve.runtime import open_runtime
     from geolocate.serve.server import serve as run
@@ -147,6 +156,7 @@ def serve(
         timeout_s=timeout,
         max_bytes=max_bytes,
         cors=cors or [],
+        ogc=ogc,
         **{k: v for k, v in given.items() if v is not None},
     )
     # Refuse what cannot be served (an unknown or unready -c, no catalogue) with the

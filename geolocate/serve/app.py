@@ -14,7 +14,7 @@ import sys
 import time
 import uuid
 from collections.abc import AsyncIterator, Awaitable, Callable
-from contextlib import asynccontextmanager
+from contextlib import asynccontextmanager, nullcontext
 
 from fastapi import FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
@@ -28,7 +28,8 @@ from geolocate.serve.runtime import Drain, open_runtime
 from geolocate.serve.settings import ServeSettings
 
 log = logging.getLogger("geolocate.serve")
-OPEN_PATHS = ("/healthz",)  # answered without a token and while draining
+OPEN_PATHS = ("/healthz",)
+OGC_PATH = "/ogc"  # answered without a token and while draining
 REQUEST_ID = re.compile(r"[A-Za-z0-9._-]{1,64}")
 BODY_SLACK = 64 << 10  # the multipart envelope around the photo
 
@@ -36,12 +37,16 @@ BODY_SLACK = 64 << 10  # the multipart envelope around the photo
 def create_app(settings: ServeSettings, drain: Drain | None = None) -> FastAPI:
     """One root's app; ``drain``: the counter its server watches to shut down cleanly."""
 
+    ogc = _ogc(settings) if settings.ogc else None
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = open_runtime(settings)
         app.state.runtime = runtime
         try:
-            yield
+            # Starlette runs no mounted app's lifespan: the OGC app's pool opens here.
+            async with ogc.router.lifespan_context(ogc) if ogc else nullcontext():
+                yield
         finally:
             runtime.close()
 
@@ -57,6 +62,8 @@ def create_app(settings: ServeSettings, drain: Drain | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(collections.router, prefix="/v1")
     app.include_router(localize.router, prefix="/v1")
+    if ogc is not None:
+        app.mount(OGC_PATH, ogc)  # behind the same middleware: the token guards it too
     mount_page(app, tiles=settings.tiles, leaflet=settings.leaflet_dir)
     if settings.cors:
         app.add_middleware(
@@ -69,6 +76,18 @@ def create_app(settings: ServeSettings, drain: Drain | None = None) -> FastAPI:
     app.middleware("http")(_every_request)
     _logging()
     return app
+
+
+def _ogc(settings: ServeSettings) -> FastAPI:
+    """tipg's OGC API - Features app over the gis layers, for mounting at OGC_PATH."""
+    from geolocate.database import open_catalogue
+    from geolocate.gis.ogc import ogc_app
+
+    engine = open_catalogue(settings.catalogue)  # the embedded one is started here
+    try:
+        return ogc_app(engine.url, mounted_at=OGC_PATH)
+    finally:
+        engine.dispose()
 
 
 async def _every_request(

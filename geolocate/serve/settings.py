@@ -53,6 +53,7 @@ class ServeSettings(BaseSettings):
     )
     cors: list[str] = Field(default_factory=list, description="Origins allowed by CORS.")
     tiles: str | None = Field(default=None, description="XYZ basemap tile URL template.")
+    ogc: bool = Field(default=False, description="The gis layers as OGC API - Features at /ogc.")
     leaflet_dir: str | None = Field(
         default=None,
         validation_alias=AliasChoices("leaflet_dir", "GEOLOCATE_LEAFLET_DIR"),
