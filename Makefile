@@ -2,7 +2,7 @@
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test lint setup
+.PHONY: demo test test-fast lint setup
 
 setup:
 	@scripts/bootstrap.sh $(VENV)
@@ -16,6 +16,11 @@ demo: setup
 ## (they share what a module ingests once). `pytest tests/test_x.py` runs in one process.
 test: setup
 	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile
+
+## While working: the same without the tests marked `slow` (long end-to-end runs); every
+## test file keeps tests in it. CI runs `make test`.
+test-fast: setup
+	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile -m "not slow"
 
 ## Lint, format check and type check.
 lint: setup

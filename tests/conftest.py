@@ -9,7 +9,7 @@ a second and leaves no state behind.
 
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from pathlib import Path
 
 import pytest
@@ -22,6 +22,43 @@ from geolocate.database import make_engine
 from geolocate.embedded import EmbeddedCluster
 
 TEMPLATE_DB = "geolocate_template"
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--cpu-durations",
+        type=int,
+        default=None,
+        metavar="N",
+        help="show the N tests that used the most CPU (this process and the children it "
+        "reaped: pools, CLI subprocesses, Dask workers; 0: all) — unlike --durations, "
+        "it barely moves when other work shares the machine",
+    )
+
+
+_cpu_used: dict[str, float] = {}
+
+
+def _cpu_now() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item) -> Generator[None]:
+    start = _cpu_now()
+    yield
+    _cpu_used[item.nodeid] = _cpu_now() - start
+
+
+def pytest_terminal_summary(terminalreporter, config: pytest.Config) -> None:  # type: ignore[no-untyped-def]
+    n = config.getoption("--cpu-durations")
+    if n is None or not _cpu_used:  # under xdist the workers hold the numbers: run -n 0
+        return
+    ranked = sorted(_cpu_used.items(), key=lambda kv: -kv[1])
+    terminalreporter.write_sep("=", f"most CPU per test (total {sum(_cpu_used.values()):.1f} s)")
+    for nodeid, seconds in ranked[: n or None]:
+        terminalreporter.write_line(f"{seconds:8.2f}s cpu  {nodeid}")
 
 
 def pytest_configure(config: pytest.Config) -> None:
