@@ -7,11 +7,13 @@ cloned from a migrated template (CREATE DATABASE ... TEMPLATE), which takes a fr
 a second and leaves no state behind.
 """
 
+import contextlib
 import os
 import shutil
 from collections.abc import Generator, Iterator
 from pathlib import Path
 
+import psutil
 import pytest
 from pgtools import admin, create_database, database_url, drop_database, short_tmpdir
 from sqlalchemy import Engine
@@ -30,22 +32,44 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="show the N tests that used the most CPU (this process and the children it "
-        "reaped: pools, CLI subprocesses, Dask workers; 0: all) — unlike --durations, "
+        help="show the N tests that used the most CPU (the test process, its pools, "
+        "subprocesses and Dask workers, and the test PostGIS; 0: all): unlike --durations, "
         "it barely moves when other work shares the machine",
     )
 
 
 _cpu_used: dict[str, float] = {}
+_servers: list[int] = []  # the test PostGIS's postmaster: its backends' CPU counts too
 
 
 def _cpu_now() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+    """CPU seconds of this process tree and the test server's: each live process's own and
+    what it reaped (pool workers are the forkserver's children, not ours)."""
+    roots = [psutil.Process()]
+    for pid in _servers:
+        with contextlib.suppress(psutil.Error):
+            roots.append(psutil.Process(pid))
+    seen: set[int] = set()
+    total = 0.0
+    for root in roots:
+        procs = [root]
+        with contextlib.suppress(psutil.Error):
+            procs += root.children(recursive=True)
+        for proc in procs:
+            if proc.pid in seen:
+                continue
+            seen.add(proc.pid)
+            with contextlib.suppress(psutil.Error):
+                t = proc.cpu_times()
+                total += t.user + t.system + t.children_user + t.children_system
+    return total
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item) -> Generator[None]:
+    if item.config.getoption("--cpu-durations") is None:
+        yield
+        return
     start = _cpu_now()
     yield
     _cpu_used[item.nodeid] = _cpu_now() - start
@@ -82,6 +106,9 @@ def pg_cluster() -> Iterator[EmbeddedCluster]:
     root = short_tmpdir("glt-")
     cluster = EmbeddedCluster(root)
     cluster.start()
+    pid = cluster.status().pid
+    if pid is not None:
+        _servers.append(pid)
     try:
         yield cluster
     finally:
