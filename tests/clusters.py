@@ -5,6 +5,7 @@ import logging
 import tempfile
 from pathlib import Path
 
+import snapshots
 from distributed import LocalCluster
 from photos import shared_data
 from sqlalchemy import Engine
@@ -16,15 +17,20 @@ from geolocate.workspace import Workspace
 
 
 def ingest_lund(url: URL, prefix: str) -> tuple[Path, Engine]:
-    """Lund's database photos (500 features each) in a new data folder under /tmp."""
+    """Lund's database photos (500 features each) in a new data folder under /tmp: ingested
+    by the first module of a process that asks, cloned for the others (snapshots.py)."""
     data = Path(tempfile.mkdtemp(prefix=prefix, dir="/tmp"))
     engine = make_engine(url)
-    summary = ingest(
-        Workspace(engine, data, "lund"),
-        [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(role="db", workers=2, max_features=500),
-    )
-    assert summary.failures == []
+
+    def ingested() -> None:
+        summary = ingest(
+            Workspace(engine, data, "lund"),
+            [shared_data() / "lund" / "manifest.csv"],
+            IngestOptions(role="db", workers=2, max_features=500),
+        )
+        assert summary.failures == []
+
+    snapshots.cloned(("lund", "db", "500 features"), engine, url, data, ingested)
     return data, engine
 
 

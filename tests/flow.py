@@ -5,6 +5,7 @@ import math
 import time
 from pathlib import Path
 
+import snapshots
 from photos import shared_data
 from sqlalchemy import Engine
 from sqlalchemy.engine import URL
@@ -35,21 +36,40 @@ def metres(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
     return math.hypot((lat1 - lat2) * 111_320, dx)
 
 
+def ingested(engine: Engine, db_url: URL, data: Path, set_name: str) -> None:
+    """Ingest the set's db photos (SIFT, default options): for real the first time in a
+    process, cloned after that (snapshots.py). ``db_url``'s database must be fresh."""
+
+    def build() -> None:
+        summary = ingest(
+            Workspace(engine, data, set_name),
+            [shared_data() / set_name / "manifest.csv"],
+            IngestOptions(role="db", workers=2),
+        )
+        assert summary.failures == []
+
+    snapshots.cloned((set_name, "db"), engine, db_url, data, build)
+
+
 def prepared(engine: Engine, db_url: URL, data: Path, set_name: str, n_max: int) -> None:
-    """Ingest the set's db photos, split them into cells and index every cell."""
-    summary = ingest(
-        Workspace(engine, data, set_name),
-        [shared_data() / set_name / "manifest.csv"],
-        IngestOptions(role="db", workers=2),
-    )
-    assert summary.failures == []
-    built = cli(
-        db_url, data, "cells", "build", "-c", set_name, "--scheme", "dynamic", "--n-max", str(n_max)
-    )
-    assert built.exit_code == 0, built.output
-    indexed = cli(db_url, data, "index", "build", "-c", set_name, "--json")
-    assert indexed.exit_code == 0, indexed.output
-    assert all(r["status"] == "built" for r in json.loads(indexed.stdout))
+    """Ingest the set's db photos, split them into cells and index every cell.
+
+    Built for real by the first test of a process that asks for (set, n_max), and cloned
+    from it for the others (snapshots.py): the ingest once per set, the cells and indexes
+    once per n_max. ``db_url``'s database must be fresh from the template."""
+
+    def build() -> None:
+        ingested(engine, db_url, data, set_name)
+        split = cli(
+            db_url, data, "cells", "build", "-c", set_name, "--scheme", "dynamic",
+            "--n-max", str(n_max),
+        )  # fmt: skip
+        assert split.exit_code == 0, split.output
+        indexed = cli(db_url, data, "index", "build", "-c", set_name, "--json")
+        assert indexed.exit_code == 0, indexed.output
+        assert all(r["status"] == "built" for r in json.loads(indexed.stdout))
+
+    snapshots.cloned((set_name, "db", n_max), engine, db_url, data, build)
 
 
 def wait_for(condition, timeout: float = 60.0) -> None:  # type: ignore[no-untyped-def]

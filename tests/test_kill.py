@@ -14,13 +14,10 @@ from pathlib import Path
 
 import psutil
 import pytest
-from flow import cli, wait_for
+from flow import cli, ingested, wait_for
 from photos import shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
-
-from geolocate.ingest.pipeline import IngestOptions, ingest
-from geolocate.workspace import Workspace
 
 GEOLOCATE = str(Path(sys.executable).with_name("geolocate"))
 
@@ -74,11 +71,7 @@ def kill_and_reap(proc: subprocess.Popen[bytes]) -> tuple[float, list[psutil.Pro
 def test_killed_index_build_takes_its_workers_and_commits_nothing_after(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
-    ingest(
-        Workspace(engine, tmp_path, "lund"),
-        [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(role="db", workers=2),
-    )
+    ingested(engine, db_url, tmp_path, "lund")
     assert cli(db_url, tmp_path, "cells", "build", "-c", "lund", "--n-max", "4").exit_code == 0
     with engine.connect() as conn:
         n_cells = conn.execute(text("SELECT count(*) FROM cell_stats")).scalar_one()
@@ -113,11 +106,7 @@ def test_killed_ingest_and_evaluate_take_their_workers(
     if command == "ingest":
         args = ["ingest", str(manifest), "-c", "lund", "-j", "2", "-q"]
     else:
-        ingest(
-            Workspace(engine, tmp_path, "lund"),
-            [manifest],
-            IngestOptions(role="db", workers=2),
-        )
+        ingested(engine, db_url, tmp_path, "lund")
         assert cli(db_url, tmp_path, "cells", "build", "-c", "lund", "--n-max", "6").exit_code == 0
         assert cli(db_url, tmp_path, "index", "build", "-c", "lund").exit_code == 0
         args = ["evaluate", "-c", "lund", "-q", str(manifest), "-j", "2"]

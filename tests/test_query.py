@@ -4,12 +4,11 @@ import json
 import shutil
 from pathlib import Path
 
-from flow import cli, metres, prepared
+from flow import cli, ingested, metres, prepared
 from photos import bomb, manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
-from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.workspace import Workspace
 
 
@@ -158,11 +157,7 @@ def test_missing_steps_and_bad_input_are_one_line_errors(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
     photo, _ = queries("lund")[0]
-    ingest(
-        Workspace(engine, tmp_path, "lund"),
-        [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(role="db", workers=2),
-    )
+    ingested(engine, db_url, tmp_path, "lund")
     no_cells = cli(db_url, tmp_path, "query", str(photo), "-c", "lund")
     assert no_cells.exit_code == 1 and "geolocate cells build" in no_cells.output
     assert cli(db_url, tmp_path, "cells", "build", "-c", "lund", "--n-max", "100").exit_code == 0
