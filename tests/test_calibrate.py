@@ -46,6 +46,7 @@ def _queries() -> list[Path]:
     return [root / line.split(",")[0] for line in lines if line.endswith(",query")]
 
 
+@pytest.mark.slow
 def test_query_says_once_that_the_collection_is_not_calibrated(
     lund: Workspace, module_db_url: URL, tmp_path: Path
 ) -> None:
@@ -59,6 +60,7 @@ def test_query_says_once_that_the_collection_is_not_calibrated(
     assert [a["estimate"]["calibrated"] for a in answers] == [False, False]
 
 
+@pytest.mark.slow
 def test_a_held_out_photo_is_never_among_its_own_candidates(
     lund: Workspace, calibrated: CalibrationReport
 ) -> None:
@@ -91,6 +93,7 @@ def test_a_held_out_photo_is_never_among_its_own_candidates(
             assert all(math.hypot(where[c].x - me.x, where[c].y - me.y) > 80 for c in a.candidates)
 
 
+@pytest.mark.slow
 def test_calibrated_queries_and_evaluate_report_the_forecast(
     lund: Workspace, calibrated: CalibrationReport, module_db_url: URL, tmp_path: Path
 ) -> None:

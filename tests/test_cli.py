@@ -52,6 +52,7 @@ def test_root_help_lists_each_group_with_an_example() -> None:
         assert f"geolocate {group} " in result.output
 
 
+@pytest.mark.slow
 def test_status_on_an_empty_data_dir_brings_up_the_embedded_postgis(data_dir: Path) -> None:
     result = run("--data-dir", str(data_dir), "db", "status", "--json")
     assert result.exit_code == 0, result.output
@@ -72,6 +73,7 @@ def test_status_on_an_empty_data_dir_brings_up_the_embedded_postgis(data_dir: Pa
     assert "already running" in run("--data-dir", str(data_dir), "db", "start").output
 
 
+@pytest.mark.slow
 def test_the_data_dir_comes_from_the_environment(
     data_dir: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -81,6 +83,7 @@ def test_the_data_dir_comes_from_the_environment(
     assert str(data_dir / "pg" / "run") in result.output
 
 
+@pytest.mark.slow
 def test_migration_commands_on_an_external_database(empty_db_url: URL) -> None:
     db = ["--database-url", url_arg(empty_db_url), "db"]
     assert "empty" in run(*db, "current").output
@@ -141,6 +144,7 @@ def assert_one_line_error(result: subprocess.CompletedProcess[str], *fragments: 
         assert fragment.lower() in lines[0].lower(), lines[0]
 
 
+@pytest.mark.slow
 def test_unreachable_database_url_names_host_and_port() -> None:
     result = geolocate(
         "--database-url", "postgresql://someone:s3cret@127.0.0.1:9/db", "db", "current"
@@ -149,17 +153,20 @@ def test_unreachable_database_url_names_host_and_port() -> None:
     assert "s3cret" not in result.stderr
 
 
+@pytest.mark.slow
 def test_unresolvable_database_host_is_one_line() -> None:
     result = geolocate("--database-url", "postgresql://u@no-such-host.invalid/db", "db", "status")
     assert_one_line_error(result, "no-such-host.invalid:5432")
 
 
+@pytest.mark.slow
 def test_non_postgres_url_is_refused() -> None:
     result = geolocate("--database-url", "mysql://u@localhost/db", "db", "current")
     assert_one_line_error(result, "PostgreSQL URL")
     assert result.returncode == 2
 
 
+@pytest.mark.slow
 def test_missing_postgresql_names_the_install_command(tmp_path: Path) -> None:
     result = geolocate(
         "db",
@@ -210,12 +217,14 @@ def test_a_missing_collection_is_one_error_from_every_command(
     assert result.output == "error: collection 'nope' does not exist (known: city, lund)\n"
 
 
+@pytest.mark.slow
 def test_synth_positions_into_a_missing_folder_is_one_line() -> None:
     result = geolocate("synth", "positions", "/nonexistent/x.csv", "--count", "10")
     assert_one_line_error(result, "cannot write /nonexistent/x.csv", "no such file or directory")
     assert result.returncode == 2
 
 
+@pytest.mark.slow
 def test_db_url_over_tcp_says_how_psql_gets_the_password(data_dir: Path) -> None:
     import socket
 
@@ -235,6 +244,7 @@ def test_db_url_over_tcp_says_how_psql_gets_the_password(data_dir: Path) -> None
         assert conn.execute("SELECT count(*) FROM collections").fetchone() == (0,)
 
 
+@pytest.mark.slow
 def test_ingest_names_the_option_that_raises_the_pixel_limit(db_url: URL, tmp_path: Path) -> None:
     from photos import bomb
 

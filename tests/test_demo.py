@@ -75,6 +75,8 @@ def queries_of_the_city(
     assert runs["stop"] < runs["full"], runs
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(1200)  # the longest test: 9 min on 2 cores under a load of 10-25
 def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     out = tmp_path / "results"
     first = cli(db_url, tmp_path, "demo", "--small", "-o", str(out), "--json")

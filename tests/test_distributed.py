@@ -83,6 +83,7 @@ def query_desc() -> np.ndarray:
     return extract(load_gray(photo).gray, 500)
 
 
+@pytest.mark.slow
 def test_a_dask_build_equals_a_local_build(lund, scheduler: str) -> None:  # type: ignore[no-untyped-def]
     _url, data, engine = lund
     for placement in ("ikdt", "dkdt"):
@@ -119,6 +120,7 @@ def test_a_dask_build_equals_a_local_build(lund, scheduler: str) -> None:  # typ
     assert data.is_dir()
 
 
+@pytest.mark.slow
 def test_search_on_the_cluster_equals_the_local_search(lund, scheduler: str) -> None:  # type: ignore[no-untyped-def]
     _url, data, engine = lund
     query = query_desc()
@@ -151,6 +153,7 @@ def test_search_on_the_cluster_equals_the_local_search(lund, scheduler: str) -> 
         assert best and best[0].inliers >= 20, placement
 
 
+@pytest.mark.slow
 def test_cells_built_and_searched_on_the_cluster(lund, scheduler: str) -> None:  # type: ignore[no-untyped-def]
     url, data, engine = lund
     made = cli(url, data, "cells", "build", "-c", "lund", "--n-max", "6")
@@ -180,6 +183,7 @@ def test_cells_built_and_searched_on_the_cluster(lund, scheduler: str) -> None: 
         assert [(m.image_id, m.votes) for m in got] == [(m.image_id, m.votes) for m in want]
 
 
+@pytest.mark.slow
 def test_a_worker_killed_during_a_build(lund) -> None:  # type: ignore[no-untyped-def]
     url, data, _engine = lund
     undisturbed = build(lund, "--placement", "ikdt", "--leaves", "4")
@@ -275,6 +279,7 @@ def test_a_worker_that_cannot_see_the_data_or_the_database(scheduler: str, tmp_p
         assert len(executor.workers()) == 2
 
 
+@pytest.mark.slow
 def test_damaged_partition_and_top_tree_are_refused_then_rebuilt(lund, scheduler: str) -> None:  # type: ignore[no-untyped-def]
     url, data, engine = lund
     first = build(lund, "--placement", "dkdt", "--leaves", "2", "--seed", "7", "--fresh")
@@ -312,6 +317,7 @@ def test_damaged_partition_and_top_tree_are_refused_then_rebuilt(lund, scheduler
     del url
 
 
+@pytest.mark.slow
 def test_cluster_start_status_stop_with_resident_indexes(lund) -> None:  # type: ignore[no-untyped-def]
     url, data, engine = lund
     started = cli(url, data, "cluster", "start", "-j", "2", "--json")
@@ -354,6 +360,7 @@ def test_cluster_start_status_stop_with_resident_indexes(lund) -> None:  # type:
     assert gone.exit_code == 1 and "no cluster was started" in gone.stderr
 
 
+@pytest.mark.slow
 def test_a_local_cluster_started_by_the_command(lund) -> None:  # type: ignore[no-untyped-def]
     built = build(lund, "--placement", "ikdt", "--leaves", "2", "--fresh", "--scheduler", "local:2")
     assert [b["status"] for b in built["built"]] == ["built", "built"]
@@ -364,6 +371,7 @@ def test_a_local_cluster_started_by_the_command(lund) -> None:  # type: ignore[n
     assert bad.exit_code == 2 and "expected local:N with N >= 1" in bad.stderr
 
 
+@pytest.mark.slow
 def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from geolocate.distributed import cluster as local_cluster
 
@@ -404,6 +412,7 @@ def test_the_scheduler_gone_mid_build_is_one_error_naming_it(lund, monkeypatch) 
         local_cluster.stop(data)
 
 
+@pytest.mark.slow
 def test_a_search_whose_worker_died_reloads_elsewhere(lund) -> None:  # type: ignore[no-untyped-def]
     _url, data, engine = lund
     built = build(lund, "--placement", "dkdt", "--leaves", "4")

@@ -77,6 +77,7 @@ def localize_all(ws: Workspace, search: SearchOptions) -> list[QueryResult]:
         return [localizer.localize(photo) for photo, _, _ in queries()]
 
 
+@pytest.mark.slow
 def test_cells_on_the_cluster_answer_as_the_local_engine(lund, cluster) -> None:  # type: ignore[no-untyped-def]
     _url, data, engine = lund
     ws = Workspace(engine, data, "lund")
@@ -95,6 +96,7 @@ def test_cells_on_the_cluster_answer_as_the_local_engine(lund, cluster) -> None:
     assert right == len(queries())
 
 
+@pytest.mark.slow
 def test_ikdt_and_dkdt_from_the_command_line(lund, cluster) -> None:  # type: ignore[no-untyped-def]
     url, data, _engine = lund
     photo, lat, lon = queries()[0]
@@ -128,6 +130,7 @@ def test_a_missing_partition_set_names_the_command(lund) -> None:  # type: ignor
     assert "geolocate index build" in run.output
 
 
+@pytest.mark.slow
 def test_a_worker_killed_between_queries_changes_no_answer(lund) -> None:  # type: ignore[no-untyped-def]
     _url, data, engine = lund
     ws = Workspace(engine, data, "lund")
@@ -148,6 +151,7 @@ def test_a_worker_killed_between_queries_changes_no_answer(lund) -> None:  # typ
     assert answers(got) == answers(undisturbed)
 
 
+@pytest.mark.slow
 def test_the_scheduler_gone_between_queries_is_one_error_naming_it(lund) -> None:  # type: ignore[no-untyped-def]
     from geolocate.distributed import cluster as local_cluster
 
@@ -170,6 +174,7 @@ def test_the_scheduler_gone_between_queries_is_one_error_naming_it(lund) -> None
         local_cluster.stop(data)
 
 
+@pytest.mark.slow
 def test_schemes_compare_ikdt_with_dkdt(lund) -> None:  # type: ignore[no-untyped-def]
     url, data, _engine = lund
     manifest = str(shared_data() / "lund" / "manifest.csv")

@@ -20,6 +20,7 @@ def counts(engine: Engine) -> dict[str, int]:
         }
 
 
+@pytest.mark.slow
 def test_downgrade_that_drops_rows_is_refused_unless_yes(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -60,6 +61,7 @@ def test_downgrade_that_drops_rows_is_refused_unless_yes(
     assert "empty" in cli(db_url, tmp_path, "db", "current").output
 
 
+@pytest.mark.slow
 def test_downgrade_that_drops_columns_of_kept_rows_names_them(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

@@ -62,6 +62,7 @@ def test_start_twice_and_stop_when_stopped_are_harmless(data_dir: Path) -> None:
     assert cluster.stop() is False
 
 
+@pytest.mark.slow
 def test_concurrent_starts_share_one_server(data_dir: Path) -> None:
     code = (
         "import sys; from pathlib import Path; from geolocate.embedded import EmbeddedCluster;"
@@ -83,6 +84,7 @@ def test_concurrent_starts_share_one_server(data_dir: Path) -> None:
         assert servers == 1
 
 
+@pytest.mark.slow
 def test_processes_preparing_one_data_dir_at_once_never_collide(data_dir: Path) -> None:
     """The probe: two commands starting together failed with "data dir ... is not writable
     (No such file or directory)" — both wrote and removed one shared probe file."""
@@ -103,6 +105,7 @@ def test_processes_preparing_one_data_dir_at_once_never_collide(data_dir: Path) 
     assert not [p for p in (data_dir / "pg").iterdir() if p.name.startswith(".write-test")]
 
 
+@pytest.mark.slow
 def test_restart_after_kill_9_with_stale_pid_file(data_dir: Path) -> None:
     cluster = EmbeddedCluster(data_dir)
     cluster.start()
@@ -120,6 +123,7 @@ def test_restart_after_kill_9_with_stale_pid_file(data_dir: Path) -> None:
         assert conn.execute("SELECT v FROM t").fetchall() == [(42,)]
 
 
+@pytest.mark.slow
 def test_pid_file_naming_an_unrelated_live_process_is_stale(data_dir: Path) -> None:
     cluster = EmbeddedCluster(data_dir)
     cluster.start()
@@ -187,6 +191,7 @@ def test_missing_postgis_names_the_package(tmp_path: Path) -> None:
     check_postgis(real)  # the real installation has it
 
 
+@pytest.mark.slow
 def test_tcp_port_listens_on_localhost_with_password(data_dir: Path) -> None:
     cluster = EmbeddedCluster(data_dir, tcp_port=55432 + os.getpid() % 1000)
     cluster.start()

@@ -45,6 +45,7 @@ def by_hand(rows: list[dict[str, str]], within: float, min_confidence: float) ->
     return out
 
 
+@pytest.mark.slow
 def test_lund_run_matches_a_hand_computation_and_is_stored(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

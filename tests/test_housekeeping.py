@@ -46,6 +46,7 @@ def count(engine: Engine, sql: str) -> int:
         return int(conn.execute(text(sql)).scalar_one())
 
 
+@pytest.mark.slow
 def test_list_and_delete_a_collection(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     data = tmp_path / "data"
     build(engine, db_url, data, "a", copy_photos("lund", tmp_path / "a", NAMES)[0].parent)
@@ -100,6 +101,7 @@ def test_list_and_delete_a_collection(engine: Engine, db_url: URL, tmp_path: Pat
     assert query.exit_code == 0, query.output
 
 
+@pytest.mark.slow
 def test_gc_reclaims_what_no_row_points_to(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     data = tmp_path / "data"
     photos = copy_photos("lund", tmp_path / "p", NAMES)[0].parent
@@ -204,6 +206,7 @@ def catalogue_items(photos: Path) -> list:  # type: ignore[type-arg]
     return [Item(path=str(p)) for p in sorted(photos.glob("*.jpg"))]
 
 
+@pytest.mark.slow
 def test_index_build_reclaims_its_cells_leftovers(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

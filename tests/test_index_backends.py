@@ -59,6 +59,7 @@ def exact_nn(desc: np.ndarray, queries: np.ndarray) -> np.ndarray:
     return out
 
 
+@pytest.mark.slow
 def test_rows_take_6_bytes_and_decode_within_their_steps(lund) -> None:  # type: ignore[no-untyped-def]
     _db, _q, _desc, table, _ = lund
     stored, runs, decoding = row_codec.encode(table)
@@ -79,6 +80,7 @@ def test_rows_take_6_bytes_and_decode_within_their_steps(lund) -> None:  # type:
     assert np.array_equal(again["image_id"], shuffled["image_id"])
 
 
+@pytest.mark.slow
 def test_faiss_backend_finds_the_true_nearest_neighbour_and_localizes_lund(lund) -> None:  # type: ignore[no-untyped-def]
     db, queries, desc, table, tmp = lund
     folder, manifest = build(tmp, "ivf", desc, table, IvfParams())
@@ -141,6 +143,7 @@ def test_flann_builds_with_one_seed_find_the_same_neighbours(lund) -> None:  # t
     assert len(first_file) == len(again_file)
 
 
+@pytest.mark.slow
 def test_a_search_without_a_budget_gets_the_one_its_index_was_built_for(lund) -> None:  # type: ignore[no-untyped-def]
     """Fewer trees need more leaves for the same recall: a query that names no --checks
     searches each index at its own budget, so a collection on 4 trees keeps its answers."""
@@ -188,6 +191,7 @@ def _old_layout_folder(folder: Path, desc: np.ndarray, table: np.ndarray) -> dic
     }
 
 
+@pytest.mark.slow
 def test_an_old_layout_index_is_refused_and_rebuilt(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -230,6 +234,7 @@ def test_an_old_layout_index_is_refused_and_rebuilt(
     assert index_build.plan(ws, index_build.IndexOptions()) == []
 
 
+@pytest.mark.slow
 def test_backend_option_switches_and_keeps_a_collections_backend(
     engine: Engine, db_url: URL, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -297,6 +302,7 @@ def test_backend_option_switches_and_keeps_a_collections_backend(
     }
 
 
+@pytest.mark.slow
 def test_damaged_faiss_index_is_detected_and_rebuilt(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

@@ -49,6 +49,7 @@ def features_of(data_dir: Path, row: dict[str, object]) -> np.ndarray:
     return np.array(shard[start : start + int(row["n_features"])])  # type: ignore[call-overload]
 
 
+@pytest.mark.slow
 def test_lund_folder_positions_match_the_manifest(engine: Engine, tmp_path: Path) -> None:
     summary = ingest(
         Workspace(engine, tmp_path, "c"), [shared_data() / "lund" / "images"], options()
@@ -71,6 +72,7 @@ def test_lund_folder_positions_match_the_manifest(engine: Engine, tmp_path: Path
     assert stats.n_features == sum(int(r["n_features"]) for r in stored.values())  # type: ignore[call-overload]
 
 
+@pytest.mark.slow
 def test_brighton_large_drone_photos(engine: Engine, tmp_path: Path) -> None:
     names = ["DJI_0018.JPG", "DJI_0019.JPG", "DJI_0020.JPG"]
     src = copy_photos("brighton", tmp_path / "in", names)
@@ -84,6 +86,7 @@ def test_brighton_large_drone_photos(engine: Engine, tmp_path: Path) -> None:
         assert features_of(tmp_path, row)["x"].max() < 1024
 
 
+@pytest.mark.slow
 def test_reingest_is_a_no_op(engine: Engine, tmp_path: Path) -> None:
     src = copy_photos("lund", tmp_path / "in", ["01.jpg", "03.jpg", "05.jpg"])
     assert ingest(at(engine, tmp_path), [tmp_path / "in"], options()).ingested == 3
@@ -96,6 +99,7 @@ def test_reingest_is_a_no_op(engine: Engine, tmp_path: Path) -> None:
     assert len(src) == 3
 
 
+@pytest.mark.slow
 def test_bad_files_are_skipped_reported_and_stored(engine: Engine, tmp_path: Path) -> None:
     folder = tmp_path / "in"
     good = copy_photos("lund", folder, ["01.jpg", "03.jpg"])
@@ -141,6 +145,7 @@ def test_bad_files_are_skipped_reported_and_stored(engine: Engine, tmp_path: Pat
     assert str(folder / "empty.jpg") not in left and len(left) == len(reasons) - 1
 
 
+@pytest.mark.slow
 def test_manifest_rows_are_checked_line_by_line(engine: Engine, tmp_path: Path) -> None:
     folder = tmp_path / "set"
     copy_photos("lund", folder / "images", ["01.jpg", "03.jpg"])
@@ -170,6 +175,7 @@ def test_manifest_rows_are_checked_line_by_line(engine: Engine, tmp_path: Path) 
     assert allowed.ingested == 1 and "elsewhere.jpg" in rows(engine)
 
 
+@pytest.mark.slow
 def test_positions_only_then_extract_later(engine: Engine, tmp_path: Path) -> None:
     folder = tmp_path / "set"
     copy_photos("lund", folder, ["01.jpg", "03.jpg"])
@@ -216,6 +222,7 @@ def _cli(url: URL, data_dir: Path, *args: str) -> list[str]:
     ]
 
 
+@pytest.mark.slow
 def test_kill_9_then_rerun_equals_an_uninterrupted_run(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -259,6 +266,7 @@ def test_kill_9_then_rerun_equals_an_uninterrupted_run(
     assert on_disk == referenced  # the killed run's unreferenced shard was reclaimed
 
 
+@pytest.mark.slow
 def test_concurrent_ingest_of_overlapping_folders(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -287,6 +295,7 @@ def test_concurrent_ingest_of_overlapping_folders(
     assert len({r["content_hash"] for r in stored.values()}) == len(names)
 
 
+@pytest.mark.slow
 def test_cli_exit_code_and_report_for_partial_failure(db_url: URL, tmp_path: Path) -> None:
     folder = tmp_path / "in"
     copy_photos("lund", folder, ["01.jpg"])
@@ -328,6 +337,7 @@ def test_a_collection_keeps_one_set_of_sift_settings(engine: Engine, tmp_path: P
     assert set(rows(engine)) == {"01.jpg"}
 
 
+@pytest.mark.slow
 def test_role_filter_takes_only_the_database_rows(engine: Engine, tmp_path: Path) -> None:
     lund = shared_data() / "lund"
     summary = ingest(at(engine, tmp_path), [lund / "manifest.csv"], options(role="db"))

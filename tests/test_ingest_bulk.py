@@ -252,6 +252,7 @@ def uninterrupted(
 @pytest.mark.parametrize(
     "stage", ["COPY manifest_rows%", "INSERT INTO images%", "%ADD CONSTRAINT%"]
 )
+@pytest.mark.slow
 def test_kill_9_mid_load_leaves_nothing_and_a_rerun_is_exact(
     engine: Engine,
     db_url: URL,
@@ -284,6 +285,7 @@ def test_kill_9_mid_load_leaves_nothing_and_a_rerun_is_exact(
     assert schema_of_images(engine) == before
 
 
+@pytest.mark.slow
 def test_two_loads_of_one_manifest_at_once_store_each_row_once(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

@@ -97,6 +97,7 @@ def test_summary_intervals_survive_a_round_trip_and_old_runs_get_them() -> None:
     assert rows["within 80 m @1"] == "50.0% [23.7, 76.3]"
 
 
+@pytest.mark.slow
 def test_paired_comparison_aligns_queries_by_photo() -> None:
     base = [_outcome(f"q{i}.jpg", 10.0 if i % 2 else 500.0) for i in range(20)]
     # the same queries in another order, all right; plus one the base run lacks

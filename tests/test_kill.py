@@ -68,6 +68,7 @@ def kill_and_reap(proc: subprocess.Popen[bytes]) -> tuple[float, list[psutil.Pro
     return killed, alive
 
 
+@pytest.mark.slow
 def test_killed_index_build_takes_its_workers_and_commits_nothing_after(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

@@ -40,6 +40,7 @@ def lund(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-d
     return root, db, queries, folder, manifest
 
 
+@pytest.mark.slow
 def test_every_lund_query_is_matched_within_30_m(lund) -> None:  # type: ignore[no-untyped-def]
     root, db, queries, folder, manifest = lund
     index = LoadedIndex(folder, manifest)

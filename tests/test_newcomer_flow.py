@@ -67,6 +67,7 @@ def queries_csv(tmp_path: Path, n: int) -> Path:
 # -- streams: results on stdout, progress on stderr
 
 
+@pytest.mark.slow
 def test_evaluate_into_a_file_holds_results_not_the_progress_bar(
     lund: Lund, tmp_path: Path
 ) -> None:
@@ -83,6 +84,7 @@ def test_evaluate_into_a_file_holds_results_not_the_progress_bar(
     assert "localizing queries" in done.stderr and "3/3" in done.stderr  # the bar went there
 
 
+@pytest.mark.slow
 def test_ingest_json_pipes_into_json_tool(lund: Lund, tmp_path: Path) -> None:
     _, url, data = lund
     script = Path(sys.executable).with_name("geolocate")
@@ -98,6 +100,7 @@ def test_ingest_json_pipes_into_json_tool(lund: Lund, tmp_path: Path) -> None:
     assert summary["already_present"] == 15 and summary["skipped_by_role"] == {"query": 14}
 
 
+@pytest.mark.slow
 def test_index_build_with_nothing_to_do_draws_no_empty_bar(lund: Lund) -> None:
     _, url, data = lund
     done = geolocate(url, data, "index", "build", "-c", "lund")
@@ -105,6 +108,7 @@ def test_index_build_with_nothing_to_do_draws_no_empty_bar(lund: Lund) -> None:
     assert "0/0" not in done.stderr and "up to date" in done.stdout
 
 
+@pytest.mark.slow
 def test_batch_errors_go_to_stderr_naming_the_file_once(lund: Lund, tmp_path: Path) -> None:
     _, url, data = lund
     folder = tmp_path / "photos"
@@ -135,6 +139,7 @@ def test_a_prior_covering_no_cell_says_how_far_the_nearest_is(lund: Lund) -> Non
     assert 500 < metres < 1000  # 1.1 km, less the prior's 300 m and a cell's radius
 
 
+@pytest.mark.slow
 def test_swapped_lat_lon_is_warned(lund: Lund) -> None:
     _, url, data = lund
     swapped = cli(url, data, "query", str(photo("lund", "02.jpg")), "-c", "lund",
@@ -168,6 +173,7 @@ def test_help_and_bbox_error_say_which_order(lund: Lund) -> None:
 # -- pictures
 
 
+@pytest.mark.slow
 def test_save_matches_labels_and_says_where(lund: Lund, tmp_path: Path) -> None:
     _, url, data = lund
     png = tmp_path / "best.png"
@@ -187,6 +193,7 @@ def test_save_matches_labels_and_says_where(lund: Lund, tmp_path: Path) -> None:
 # -- old spellings keep working, with a warning
 
 
+@pytest.mark.slow
 def test_old_spellings_work_with_a_deprecation_warning(lund: Lund, tmp_path: Path) -> None:
     _, url, data = lund
     queries = queries_csv(tmp_path, 2)
@@ -209,6 +216,7 @@ def test_old_spellings_work_with_a_deprecation_warning(lund: Lund, tmp_path: Pat
     assert len(json.loads(top.stdout)["results"]) == 2 and "--top is deprecated" in top.stderr
 
 
+@pytest.mark.slow
 def test_compare_names_the_query_set_and_the_query_count_apart(lund: Lund, tmp_path: Path) -> None:
     _, url, data = lund
     queries = queries_csv(tmp_path, 2)

@@ -4,6 +4,7 @@ import json
 import shutil
 from pathlib import Path
 
+import pytest
 from flow import cli, ingested, metres, prepared
 from photos import bomb, manifest, shared_data
 from sqlalchemy import Engine, text
@@ -19,6 +20,7 @@ def queries(set_name: str) -> list[tuple[Path, dict[str, str]]]:
     ]
 
 
+@pytest.mark.slow
 def test_lund_queries_land_within_30_m(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=6)
     with engine.connect() as conn:
@@ -34,6 +36,7 @@ def test_lund_queries_land_within_30_m(engine: Engine, db_url: URL, tmp_path: Pa
         assert len(answer["explain"]["cells_searched"]) == n_cells
 
 
+@pytest.mark.slow
 def test_brighton_queries_land_within_80_m(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "brighton", n_max=6)
     for photo, truth in queries("brighton"):
@@ -44,6 +47,7 @@ def test_brighton_queries_land_within_80_m(engine: Engine, db_url: URL, tmp_path
         assert metres(top["lat"], top["lon"], float(truth["lat"]), float(truth["lon"])) <= 80
 
 
+@pytest.mark.slow
 def test_prior_selects_cells_and_filters_results(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -114,6 +118,7 @@ def test_prior_selects_cells_and_filters_results(
         ), large
 
 
+@pytest.mark.slow
 def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=100)
     with engine.connect() as conn:
@@ -153,6 +158,7 @@ def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_
     assert again == []  # nothing stale
 
 
+@pytest.mark.slow
 def test_missing_steps_and_bad_input_are_one_line_errors(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -176,6 +182,7 @@ def test_missing_steps_and_bad_input_are_one_line_errors(
     assert bad_photo.exit_code == 1 and "not an image" in bad_photo.output
 
 
+@pytest.mark.slow
 def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=100)
     folder = tmp_path / "q"
@@ -202,6 +209,7 @@ def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_pat
     assert len(pngs) == 3 and all(p.stat().st_size > 10_000 for p in pngs)
 
 
+@pytest.mark.slow
 def test_pooled_verification_stops_early_without_changing_the_answer(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

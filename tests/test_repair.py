@@ -5,6 +5,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 from flow import cli, prepared
 from photos import manifest, shared_data
 from sqlalchemy import Engine, text
@@ -34,6 +35,7 @@ def answer(db_url: URL, data: Path, photo: Path) -> dict[str, object]:
     return {"results": found["results"], "estimate": found["estimate"]}
 
 
+@pytest.mark.slow
 def test_flipped_bytes_in_a_shard_repair_then_rebuild_gives_the_same_answers(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

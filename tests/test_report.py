@@ -10,6 +10,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from flow import cli
 from photos import manifest, shared_data, truncated
 from sqlalchemy import Engine, text
@@ -117,6 +118,7 @@ def query_set(engine: Engine, dest: Path) -> Path:
     return dest / "queries.csv"
 
 
+@pytest.mark.slow
 def test_report_of_a_lund_run(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     data = tmp_path / "data"
     summary = ingest(

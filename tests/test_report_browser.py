@@ -48,6 +48,7 @@ def screenshot(page: Path, out: Path) -> None:
     assert done.returncode == 0 and out.is_file(), done.stderr[-2000:]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (optional)")
 def test_the_report_renders_in_chromium(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     data = tmp_path / "data"

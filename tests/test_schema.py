@@ -35,6 +35,7 @@ def add_image(
     ).scalar_one()
 
 
+@pytest.mark.slow
 def test_projected_point_is_derived_in_the_collection_srid(engine: Engine) -> None:
     with engine.begin() as conn:
         col = add_collection(conn, "lund", 32633)
@@ -294,6 +295,7 @@ def test_disabled_trigger_is_drift(engine: Engine) -> None:
     assert any("images_set_srid differs" in p for p in schema.check(engine))
 
 
+@pytest.mark.slow
 def test_db_check_exits_1_on_drift_and_the_embedded_catalogue_repairs_itself(
     data_dir: Path,
 ) -> None:

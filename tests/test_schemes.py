@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from flow import cli, prepared
 from photos import shared_data
 from sqlalchemy import Engine, text
@@ -32,6 +33,7 @@ def test_fixed_totals_overlap_is_pi_over_2_at_default_spacing() -> None:
         assert n_cells > 0
 
 
+@pytest.mark.slow
 def test_choose_fixed_matches_a_target_memory() -> None:
     pos = _positions(3000, 2)
     target = round(2.3 * pos.n_features)  # above the gap-free minimum (~pi/2)
@@ -61,6 +63,7 @@ def _count(engine: Engine, sql: str) -> int:
         return int(conn.execute(text(sql)).scalar_one())
 
 
+@pytest.mark.slow
 def test_schemes_on_lund(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=6)
     with engine.connect() as conn:

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import psycopg
+import pytest
 from flow import wait_for
 from photos import shared_data
 
@@ -30,6 +31,7 @@ def run_embedded(data: Path, *args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 def test_server_gone_mid_job_is_one_line_and_the_rerun_resumes(data_dir: Path) -> None:
     """A clean stop (the server ends sessions) and a kill -9 of the server (they vanish)."""
     manifest = shared_data() / "lund" / "manifest.csv"

@@ -53,6 +53,7 @@ def city(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_bytes_with_any_number_of_workers(
     city: Path, tmp_path: Path
 ) -> None:
@@ -64,6 +65,7 @@ def test_same_seed_gives_identical_bytes_with_any_number_of_workers(
     assert a == b
 
 
+@pytest.mark.slow
 def test_another_seed_gives_another_city(city: Path, tmp_path: Path) -> None:
     other = tmp_path / "c"
     assert run("synth", "city", str(other), *CITY, "--seed", "6", "--workers", "1").exit_code == 0
@@ -193,6 +195,7 @@ def test_density_contrast_is_a_parameter(tmp_path: Path) -> None:
     assert len(bad.output.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_views_a_few_metres_apart_match_and_far_views_do_not() -> None:
     world = CityParams(images=1200, seed=3).world()
     near = pair_inliers(world, near_pairs(world, 8))
@@ -252,6 +255,7 @@ def test_bad_arguments_give_one_line_errors(tmp_path: Path, args: list[str], nee
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_a_non_empty_out_dir_needs_overwrite(tmp_path: Path) -> None:
     out = tmp_path / "city"
     out.mkdir()

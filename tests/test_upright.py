@@ -5,6 +5,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from flow import cli, metres, prepared
 from photos import manifest, shared_data
 from sqlalchemy import Engine, text
@@ -38,6 +39,7 @@ def test_the_dominant_rotation_of_a_pair_wraps_around_pi() -> None:
     assert kept[:60].all() and kept[90:].all() and kept[60:90].mean() < 0.3
 
 
+@pytest.mark.slow
 def test_rotated_queries_are_found_when_the_collection_is_not_upright(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
