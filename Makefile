@@ -18,7 +18,8 @@ test: setup
 	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile
 
 ## While working: the same without the tests marked `slow` (the long end-to-end runs; each
-## file keeps its quickest test, but for the server-gone and browser ones). CI runs `make test`.
+## file keeps its quickest test, but for the demo, server-gone and browser ones). CI runs
+## `make test`.
 test-fast: setup
 	$(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile -m "not slow"
 

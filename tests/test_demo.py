@@ -117,6 +117,7 @@ def test_small_demo_end_to_end_then_reused(engine: Engine, db_url: URL, tmp_path
     assert all((out / name).is_file() for name in listed)
 
 
+@pytest.mark.slow
 def test_demo_on_a_folder_of_real_photos(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     lund = shared_data() / "lund"
     result = cli(db_url, tmp_path, "demo", "--data", str(lund), "--prior-m", "50", "--json")

@@ -99,7 +99,7 @@ def test_killed_index_build_takes_its_workers_and_commits_nothing_after(
     assert late == []  # no worker began a commit after its parent died
 
 
-@pytest.mark.parametrize("command", ["ingest", "evaluate"])
+@pytest.mark.parametrize("command", ["ingest", pytest.param("evaluate", marks=pytest.mark.slow)])
 def test_killed_ingest_and_evaluate_take_their_workers(
     command: str, engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
