@@ -1,6 +1,7 @@
 """Connecting to the catalogue: the configured URL, or the embedded cluster."""
 
 import contextlib
+import logging
 import re
 import time
 
@@ -13,6 +14,12 @@ from geolocate import datadir
 from geolocate.config import Settings
 from geolocate.embedded import EmbeddedCluster
 from geolocate.errors import ConfigError, DatabaseUnreachable, DataDirError
+
+# A connection that cannot be reset when it goes back to the pool (the server went away
+# while a job held it: a lock's connection, say) is logged by SQLAlchemy with a traceback,
+# which Python's last-resort handler prints on stderr. The job reports the lost server in
+# one line itself (cli.group): the pool's log stays out of the user's terminal.
+logging.getLogger("sqlalchemy.pool").addHandler(logging.NullHandler())
 
 CONNECT_TIMEOUT_S = 5
 # A server that is still starting refuses connections (or says so) for a few seconds: a

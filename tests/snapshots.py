@@ -63,6 +63,8 @@ def cloned(key: Hashable, engine: Engine, url: URL, data: Path, build: Callable[
     ``url``'s database must hold nothing the world does not: it is re-created."""
     full_key = (_server(url), key)
     snap = _taken.get(full_key)
+    if snap is not None and not snap.data.is_dir():
+        snap = None  # its folder was removed under us (a /tmp cleaner): build it again
     if snap is None:
         build()
         template = "w_" + uuid.uuid4().hex[:12]

@@ -41,6 +41,8 @@ def check_regular(path: Path) -> None:
     try:
         mode = path.stat().st_mode
     except FileNotFoundError:
+        if path.is_symlink():  # a link whose target is gone: it is there, but unreadable
+            raise RejectedItem("unreadable", f"{path}: a link to a missing file") from None
         raise RejectedItem("missing", f"{path}: no such file") from None
     except OSError as exc:
         raise RejectedItem("unreadable", f"{path}: cannot read ({exc.strerror or exc})") from None

@@ -69,7 +69,7 @@ def delete_collection(engine: Engine, data_dir: Path, name: str) -> Removed:
         # Only the default run folders inside the data folder: one the user chose may hold
         # other files of theirs.
         if path.resolve().is_relative_to((data_dir / "evaluations").resolve()) and path.is_dir():
-            runs += _remove(removed, path, ".")
+            runs += _remove(removed, path, None)
     removed.files["evaluation folders"] = runs
     return removed
 
@@ -98,13 +98,13 @@ def _forget_failures(engine: Engine, name: str) -> int:
         return collections.forget_failures(conn, name)
 
 
-def _remove(removed: Removed, folder: Path, pattern: str) -> int:
-    """Delete a folder tree; how many of its ``pattern`` entries are really gone after it
-    (a read-only or busy filesystem keeps some: they are listed in ``removed.left``, and
-    the bytes count only files that went)."""
+def _remove(removed: Removed, folder: Path, pattern: str | None) -> int:
+    """Delete a folder tree; how many of its ``pattern`` entries (None: the folder itself)
+    are really gone after it (a read-only or busy filesystem keeps some: they are listed in
+    ``removed.left``, and the bytes count only files that went)."""
     if not folder.is_dir():
         return 0
-    entries = list(folder.glob(pattern))
+    entries = [folder] if pattern is None else list(folder.glob(pattern))
     files = {p: p.stat().st_size for p in folder.rglob("*") if p.is_file()}
     shutil.rmtree(folder, ignore_errors=True)
     removed.bytes += sum(size for p, size in files.items() if not p.exists())
