@@ -29,6 +29,7 @@ EXCEPTION
 END
 $$;
 
+DROP VIEW IF EXISTS gis.plan_points;
 DROP VIEW IF EXISTS gis.query_results;
 DROP VIEW IF EXISTS gis.cell_membership;
 DROP VIEW IF EXISTS gis.cells;
@@ -153,13 +154,30 @@ COMMENT ON VIEW gis.query_results IS
     'one line (WGS84) per evaluated query from its truth to its estimate; right_rank: rank '
     'of the first result within within_m of the truth (NULL: none); id: run_id << 32 | ordinal';
 
+-- One point per point of each capture plan (`geolocate plan`): where to photograph.
+CREATE VIEW gis.plan_points AS
+SELECT
+    pt.id,
+    p.name                                           AS plan,
+    pt.plan_id,
+    pt.source                                        AS sampling,
+    pt.ordinal,
+    (p.params ->> 'headings')::integer               AS headings,
+    (p.params ->> 'fov_deg')::double precision       AS fov_deg,
+    pt.geom_wgs84::geometry(Point, 4326)             AS geom
+FROM plan_points pt
+JOIN capture_plans p ON p.id = pt.plan_id;
+COMMENT ON VIEW gis.plan_points IS
+    'one point (WGS84) per capture plan point; sampling: road or grid (plan_points.source; a gis column named source would read as a file); headings views each';
+
 -- The reader sees these layers and nothing else (views read the tables with their owner's
 -- rights). Granted again on every apply: dropping a view drops its grants.
 DO $$
 BEGIN
     IF EXISTS (SELECT FROM pg_roles WHERE rolname = 'geolocate_reader') THEN
         GRANT USAGE ON SCHEMA gis TO geolocate_reader;
-        GRANT SELECT ON gis.images, gis.cells, gis.cell_membership, gis.query_results
+        GRANT SELECT ON gis.images, gis.cells, gis.cell_membership, gis.query_results,
+            gis.plan_points
             TO geolocate_reader;
     END IF;
 END

@@ -24,6 +24,7 @@ LAYERS = {  # layer -> its geometry as ogrinfo names it
     "gis.cells": "Polygon",
     "gis.cell_membership": "Point",
     "gis.query_results": "Line String",
+    "gis.plan_points": "Point",
 }
 
 
@@ -60,6 +61,7 @@ def build(engine: Engine, url: URL, data: Path) -> World:
             "gis.query_results": conn.execute(
                 text("SELECT count(*) FROM evaluation_queries")
             ).scalar_one(),
+            "gis.plan_points": conn.execute(text("SELECT count(*) FROM plan_points")).scalar_one(),
         }
         srids = set(conn.execute(text("SELECT srid FROM collections")).scalars())
     assert srids == {32632, 32633}

@@ -27,6 +27,7 @@ app = typer.Typer(
     "  geolocate evaluate -c lund --queries DIR  recall within 80 m @k on known positions\n"
     "  geolocate report 3 -o DIR           an HTML page of evaluation run 3\n"
     "  geolocate ogc --port 8081           the GIS layers as OGC API - Features\n"
+    "  geolocate plan roads R -o plan/     where to capture: points along roads, a grid\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
     "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
@@ -83,6 +84,7 @@ from geolocate.cli import evaluate as _evaluate  # noqa: E402
 from geolocate.cli import index as _index  # noqa: E402
 from geolocate.cli import ingest as _ingest  # noqa: E402
 from geolocate.cli import ogc as _ogc  # noqa: E402
+from geolocate.cli import plan as _plan  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import report as _report  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
@@ -99,6 +101,7 @@ app.command("calibrate")(_calibrate.calibrate)
 app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)
 app.command("ogc")(_ogc.ogc)
+app.add_typer(_plan.app, name="plan")
 app.command("demo")(_demo.demo)
 app.add_typer(_synth.app, name="synth")
 

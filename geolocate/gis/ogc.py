@@ -39,7 +39,13 @@ from geolocate.database import CONNECT_TIMEOUT_S
 from geolocate.sqlobjects import READER_ROLE
 
 SCHEMA = "gis"
-LAYERS = ("gis.images", "gis.cells", "gis.cell_membership", "gis.query_results")
+LAYERS = (
+    "gis.images",
+    "gis.cells",
+    "gis.cell_membership",
+    "gis.query_results",
+    "gis.plan_points",
+)
 TITLE = "geolocate: the catalogue as OGC API - Features"
 # The layers are fixed; a refresh only updates their extents, and each one scans every view.
 CATALOG_TTL_S = 300

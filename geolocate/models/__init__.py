@@ -16,13 +16,16 @@ from geolocate.models.cells import Cell, CellIndex, CellMemberList, CellSet, Cel
 from geolocate.models.evaluation import Calibration, EvaluationQuery, EvaluationRun
 from geolocate.models.images import Collection, FeatureShard, Image, IngestFailure
 from geolocate.models.partitions import Partition, PartitionSet
+from geolocate.models.plans import PLAN_SOURCES, CapturePlan, PlanPoint
 
 __all__ = [
     "CELL_SCHEMES",
     "IMAGE_STATUSES",
     "NAMING_CONVENTION",
+    "PLAN_SOURCES",
     "Base",
     "Calibration",
+    "CapturePlan",
     "Cell",
     "CellIndex",
     "CellMemberList",
@@ -36,5 +39,6 @@ __all__ = [
     "IngestFailure",
     "Partition",
     "PartitionSet",
+    "PlanPoint",
     "SchemaSqlFile",
 ]
