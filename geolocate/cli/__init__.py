@@ -28,6 +28,7 @@ app = typer.Typer(
     "  geolocate report 3 -o DIR           an HTML page of evaluation run 3\n"
     "  geolocate ogc --port 8081           the GIS layers as OGC API - Features\n"
     "  geolocate plan roads R -o plan/     where to capture: points along roads, a grid\n"
+    "  geolocate coverage -c lund --region R  where the database has no photo within 50 m\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
     "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
@@ -78,6 +79,7 @@ from geolocate.cli import calibrate as _calibrate  # noqa: E402
 from geolocate.cli import cells as _cells  # noqa: E402
 from geolocate.cli import cluster as _cluster  # noqa: E402
 from geolocate.cli import collections as _collections  # noqa: E402
+from geolocate.cli import coverage as _coverage  # noqa: E402
 from geolocate.cli import db as _db  # noqa: E402
 from geolocate.cli import demo as _demo  # noqa: E402
 from geolocate.cli import evaluate as _evaluate  # noqa: E402
@@ -102,6 +104,7 @@ app.command("evaluate")(_evaluate.evaluate)
 app.command("report")(_report.report)
 app.command("ogc")(_ogc.ogc)
 app.add_typer(_plan.app, name="plan")
+app.command("coverage")(_coverage.coverage)
 app.command("demo")(_demo.demo)
 app.add_typer(_synth.app, name="synth")
 
