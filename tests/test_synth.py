@@ -5,6 +5,7 @@ minute on two cores.
 """
 
 import csv
+import itertools
 import json
 import math
 import re
@@ -274,3 +275,26 @@ def test_layout_has_exactly_the_points_asked_for() -> None:
         assert layout.n_points == n
         assert np.all(np.abs(layout.x) <= layout.extent_m / 2)
         assert np.all(np.abs(layout.y) <= layout.extent_m / 2)
+
+
+def test_the_city_writes_the_roads_its_database_photos_stand_on(city: Path) -> None:
+    roads = json.loads((city / "roads.geojson").read_text())
+    origin = json.loads((city / "world.json").read_text())["origin"]
+    lat0, lon0 = origin["lat"], origin["lon"]
+
+    def local(lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
+        x = np.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        return np.column_stack([x, np.radians(lat - lat0) * EARTH_RADIUS_M])
+
+    segments = []
+    for feature in roads["features"]:
+        assert feature["geometry"]["type"] == "LineString"
+        xy = local(*np.array(feature["geometry"]["coordinates"]).T)
+        segments += list(itertools.pairwise(xy))
+    a, b = (np.array(s) for s in zip(*segments, strict=True))
+    db = [r for r in manifest(city) if r["role"] == "db"]
+    p = local(np.array([float(r["lon"]) for r in db]), np.array([float(r["lat"]) for r in db]))
+    ab = b - a
+    t = np.clip(((p[:, None] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-9), 0, 1)
+    gap = np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=-1).min(axis=1)
+    assert gap.max() < 1.0, gap.max()  # every sample point lies on a road (cm rounding)

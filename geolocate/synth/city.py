@@ -30,6 +30,7 @@ from geolocate.synth.layout import URBAN_SHARE, points_needed, urban_share_for
 from geolocate.synth.positions import db_rows, density_per_km2
 from geolocate.synth.queries import degrade, plan_queries
 from geolocate.synth.render import Camera, render
+from geolocate.synth.roads import write_roads
 from geolocate.synth.textures import TextureCache
 from geolocate.synth.world import World, make_world
 
@@ -38,7 +39,7 @@ DB_FOV_DEG = 67.0
 DB_CAMERA_HEIGHT_M = 2.5
 VISIBLE_SHARE = 0.02  # a facade "is seen" when it covers 2% of the picture
 CHUNK = 36
-OUTPUTS = ("db", "query", "manifest.csv", "world.json")
+OUTPUTS = ("db", "query", "manifest.csv", "world.json", "roads.geojson")
 TASK = "rendering"
 
 
@@ -218,7 +219,7 @@ def make_city(
     overwrite: bool = False,
     progress: Progress = silent,
 ) -> CityResult:
-    """Write `db/`, `query/`, `manifest.csv` and `world.json` under `out_dir`."""
+    """Write `db/`, `query/`, `manifest.csv`, `world.json` and `roads.geojson` under `out_dir`."""
     params.validate()
     start = time.perf_counter()
     world = params.world()
@@ -234,6 +235,7 @@ def make_city(
     matches = [sorted({p for f in facades for p in by_facade.get(f, [])}) for facades in q_seen]
     _write_manifest(out_dir / "manifest.csv", db, queries, matches)
     _write_world(out_dir / "world.json", world, params, queries, kinds, q_seen)
+    write_roads(out_dir / "roads.geojson", world.layout, world.origin)
     return CityResult(
         out_dir=out_dir,
         n_db=len(db),
