@@ -29,6 +29,7 @@ EXCEPTION
 END
 $$;
 
+DROP VIEW IF EXISTS gis.coverage;
 DROP VIEW IF EXISTS gis.plan_points;
 DROP VIEW IF EXISTS gis.query_results;
 DROP VIEW IF EXISTS gis.cell_membership;
@@ -168,7 +169,28 @@ SELECT
 FROM plan_points pt
 JOIN capture_plans p ON p.id = pt.plan_id;
 COMMENT ON VIEW gis.plan_points IS
-    'one point (WGS84) per capture plan point; sampling: road or grid (plan_points.source; a gis column named source would read as a file); headings views each';
+    'one point (WGS84) per capture plan point; sampling: road or grid (plan_points.source); '
+    'headings views each';
+
+-- One polygon per gap of each collection's latest coverage (`geolocate coverage`): where
+-- no database photo lies within within_m.
+CREATE VIEW gis.coverage AS
+SELECT
+    g.id,
+    c.name                                           AS collection,
+    g.collection_id,
+    p.name                                           AS plan,
+    g.within_m,
+    g.rank,
+    g.area_m2,
+    g.measured_at,
+    g.geom_wgs84::geometry(Polygon, 4326)            AS geom
+FROM coverage_gaps g
+JOIN collections c ON c.id = g.collection_id
+LEFT JOIN capture_plans p ON p.id = g.plan_id;
+COMMENT ON VIEW gis.coverage IS
+    'one polygon (WGS84) per uncovered gap of each collection''s latest coverage: no '
+    'database photo within within_m; rank 1: the largest';
 
 -- The reader sees these layers and nothing else (views read the tables with their owner's
 -- rights). Granted again on every apply: dropping a view drops its grants.
@@ -177,7 +199,7 @@ BEGIN
     IF EXISTS (SELECT FROM pg_roles WHERE rolname = 'geolocate_reader') THEN
         GRANT USAGE ON SCHEMA gis TO geolocate_reader;
         GRANT SELECT ON gis.images, gis.cells, gis.cell_membership, gis.query_results,
-            gis.plan_points
+            gis.plan_points, gis.coverage
             TO geolocate_reader;
     END IF;
 END

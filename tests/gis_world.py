@@ -25,6 +25,7 @@ LAYERS = {  # layer -> its geometry as ogrinfo names it
     "gis.cell_membership": "Point",
     "gis.query_results": "Line String",
     "gis.plan_points": "Point",
+    "gis.coverage": "Polygon",
 }
 
 
@@ -62,6 +63,7 @@ def build(engine: Engine, url: URL, data: Path) -> World:
                 text("SELECT count(*) FROM evaluation_queries")
             ).scalar_one(),
             "gis.plan_points": conn.execute(text("SELECT count(*) FROM plan_points")).scalar_one(),
+            "gis.coverage": conn.execute(text("SELECT count(*) FROM coverage_gaps")).scalar_one(),
         }
         srids = set(conn.execute(text("SELECT srid FROM collections")).scalars())
     assert srids == {32632, 32633}

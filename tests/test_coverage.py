@@ -79,7 +79,12 @@ def test_off_street_queries_and_most_of_the_region_are_uncovered(
                 "lon": [p["lon"] for p in q["per_query"]],
             },
         ).scalar_one()
+        layer = conn.execute(
+            text("SELECT count(*), sum(area_m2), min(rank) FROM gis.coverage")
+        ).one()
     assert inside == 2
+    assert layer[0] == area["n_uncovered_polygons"] and layer[2] == 1
+    assert layer[1] == pytest.approx(area["uncovered_m2"])
     for name in ("distances.csv", "distances.png", "coverage.png", "capture-next.csv"):
         assert (out / name).stat().st_size > 0
     with (out / "capture-next.csv").open() as f:

@@ -57,6 +57,7 @@ def test_gdal_lists_every_layer_typed_in_epsg_4326_with_all_its_features(world: 
     assert registered == [
         ("cell_membership", "POINT", 4326),
         ("cells", "POLYGON", 4326),
+        ("coverage", "POLYGON", 4326),
         ("images", "POINT", 4326),
         ("plan_points", "POINT", 4326),
         ("query_results", "LINESTRING", 4326),

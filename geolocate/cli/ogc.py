@@ -48,9 +48,9 @@ def ogc(
 ) -> None:
     """Serve the GIS layers (schema gis) as OGC API - Features, with vector tiles.
 
-    Collections gis.images, gis.cells, gis.cell_membership, gis.query_results and
-    gis.plan_points, all in EPSG:4326: items as GeoJSON (bbox, property filters, paging)
-    and Mapbox Vector Tiles.
+    Collections gis.images, gis.cells, gis.cell_membership, gis.query_results,
+    gis.plan_points and gis.coverage, all in EPSG:4326: items as GeoJSON (bbox, property
+    filters, paging) and Mapbox Vector Tiles.
     Runs until Ctrl-C.
 
     Examples:

@@ -45,6 +45,7 @@ LAYERS = (
     "gis.cell_membership",
     "gis.query_results",
     "gis.plan_points",
+    "gis.coverage",
 )
 TITLE = "geolocate: the catalogue as OGC API - Features"
 # The layers are fixed; a refresh only updates their extents, and each one scans every view.

@@ -16,7 +16,7 @@ from geolocate.models.cells import Cell, CellIndex, CellMemberList, CellSet, Cel
 from geolocate.models.evaluation import Calibration, EvaluationQuery, EvaluationRun
 from geolocate.models.images import Collection, FeatureShard, Image, IngestFailure
 from geolocate.models.partitions import Partition, PartitionSet
-from geolocate.models.plans import PLAN_SOURCES, CapturePlan, PlanPoint
+from geolocate.models.plans import PLAN_SOURCES, CapturePlan, CoverageGap, PlanPoint
 
 __all__ = [
     "CELL_SCHEMES",
@@ -32,6 +32,7 @@ __all__ = [
     "CellSet",
     "CellSetCell",
     "Collection",
+    "CoverageGap",
     "EvaluationQuery",
     "EvaluationRun",
     "FeatureShard",

@@ -1,4 +1,4 @@
-"""Capture plans: points to photograph, along roads or on a grid (`geolocate plan`)."""
+"""Capture plans (`geolocate plan`) and the gaps `geolocate coverage` finds."""
 
 from datetime import datetime
 from typing import Any
@@ -8,6 +8,7 @@ from sqlalchemy import (
     BigInteger,
     CheckConstraint,
     Computed,
+    ForeignKey,
     ForeignKeyConstraint,
     Identity,
     Index,
@@ -79,3 +80,27 @@ class PlanPoint(Base):
         Computed("ST_Transform(geom_wgs84, srid)", persisted=True),
         comment="position in the plan's SRID: ST_Transform(geom_wgs84, srid), generated",
     )
+
+
+class CoverageGap(Base):
+    """An uncovered polygon of a collection's latest coverage measurement."""
+
+    __tablename__ = "coverage_gaps"
+    __table_args__ = (
+        UniqueConstraint("collection_id", "rank"),
+        {"comment": "the uncovered polygons of each collection's latest `geolocate coverage`"},
+    )
+
+    id: Mapped[int] = mapped_column(BigInteger, Identity(), primary_key=True)
+    collection_id: Mapped[int] = mapped_column(ForeignKey("collections.id", ondelete="CASCADE"))
+    plan_id: Mapped[int | None] = mapped_column(
+        ForeignKey("capture_plans.id", ondelete="CASCADE"),
+        comment="the plan measured over; NULL: a region",
+    )
+    within_m: Mapped[float]
+    rank: Mapped[int] = mapped_column(comment="1: the largest gap")
+    area_m2: Mapped[float]
+    geom_wgs84: Mapped[WKBElement] = mapped_column(
+        Geometry("POLYGON", srid=4326, spatial_index=False)
+    )
+    measured_at: Mapped[datetime] = mapped_column(server_default=func.now())

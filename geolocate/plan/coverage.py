@@ -68,7 +68,7 @@ SELECT row_number() OVER (ORDER BY ST_Area(d.geom) DESC, ST_XMin(d.geom), ST_YMi
            AS rank,
        d.geom AS g
 FROM merged CROSS JOIN LATERAL ST_Dump(merged.g) d
-WHERE ST_Area(d.geom) > 0
+WHERE GeometryType(d.geom) = 'POLYGON' AND ST_Area(d.geom) > 0
 """
 
 CANDIDATES_PLAN = """
@@ -176,6 +176,16 @@ def uncovered(
         text("SELECT count(*), count(*) FILTER (WHERE uncovered) FROM cov_cells")
     ).one()
     conn.execute(text(POLYGONS), params)
+    # The collection's latest gaps, for gis.coverage: replaced by each measurement.
+    conn.execute(text("DELETE FROM coverage_gaps WHERE collection_id = :c"), params)
+    conn.execute(
+        text(
+            "INSERT INTO coverage_gaps (collection_id, plan_id, within_m, rank, area_m2, "
+            "geom_wgs84) SELECT :c, :plan, :w, rank, ST_Area(g), ST_Transform(g, 4326) "
+            "FROM cov_uncovered"
+        ),
+        {**params, "plan": area.plan_id},
+    )
     polygons = conn.execute(
         text(
             "SELECT rank, ST_Area(g), ST_AsGeoJSON(ST_Transform(g, 4326), 7), "
@@ -213,18 +223,20 @@ def uncovered(
     }
 
 
-def sample_images(conn: Connection, collection_id: int, limit: int) -> list[tuple[float, float]]:
-    """Up to about `limit` database photo positions (SRID metres) to draw, evenly by id."""
-    total = conn.execute(
-        text("SELECT count(*) FROM images WHERE collection_id = :c AND status <> 'failed'"),
-        {"c": collection_id},
-    ).scalar_one()
+def sample_images(
+    conn: Connection, collection_id: int, margin_m: float, limit: int
+) -> list[tuple[float, float]]:
+    """Up to about `limit` photo positions (SRID metres) in the area and `margin_m` around
+    it, to draw: every k-th by id, so the same photos each time."""
+    where = (
+        "collection_id = :c AND status <> 'failed' "
+        "AND ST_DWithin(geom, (SELECT g FROM cov_area), :m)"
+    )
+    params = {"c": collection_id, "m": margin_m}
+    total = conn.execute(text(f"SELECT count(*) FROM images WHERE {where}"), params).scalar_one()
     step = max(1, -(-int(total) // limit))
     found = conn.execute(
-        text(
-            "SELECT ST_X(geom), ST_Y(geom) FROM images "
-            "WHERE collection_id = :c AND status <> 'failed' AND id % :s = 0"
-        ),
-        {"c": collection_id, "s": step},
+        text(f"SELECT ST_X(geom), ST_Y(geom) FROM images WHERE {where} AND id % :s = 0"),
+        {**params, "s": step},
     ).all()
     return [(float(r[0]), float(r[1])) for r in found]

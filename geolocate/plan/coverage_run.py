@@ -68,7 +68,7 @@ def measure(
             area = uncovered(
                 conn, coll.id, coll.srid, Area(plan_id=chosen.id), within_m, resolution, top
             )
-        images = sample_images(conn, coll.id, MAP_POINTS) if area and out_dir else []
+        images = sample_images(conn, coll.id, within_m, MAP_POINTS) if area and out_dir else []
         if area and out_dir and per_query:
             from pyproj import Transformer
 

@@ -3,8 +3,9 @@
 A plan is a set of points, sampled along roads or on a grid over a region (the cell
 paper's Fig. 3), each photographed at a number of headings. Points keep their WGS84
 position and, generated from it, the position in the plan's metric SRID (its UTM zone),
-where spacings and distances are planar metres. The view for people (plan_stats) and the
-GIS layer (gis.plan_points) live in db/*.sql.
+where spacings and distances are planar metres. coverage_gaps holds the uncovered
+polygons of each collection's latest `geolocate coverage`. The view for people
+(plan_stats) and the GIS layers (gis.plan_points, gis.coverage) live in db/*.sql.
 
 Revision ID: 0015
 Revises: 0014
@@ -86,10 +87,46 @@ def upgrade() -> None:
     # Grid points are kept away from road points, coverage finds plan points near uncovered
     # area: both are distance searches on the projected point.
     op.create_index("ix_plan_points_geom", "plan_points", ["geom"], postgresql_using="gist")
+    op.create_table(
+        "coverage_gaps",
+        sa.Column("id", sa.BigInteger(), sa.Identity(), nullable=False),
+        sa.Column("collection_id", sa.Integer(), nullable=False),
+        sa.Column(
+            "plan_id",
+            sa.Integer(),
+            nullable=True,
+            comment="the plan measured over; NULL: a region",
+        ),
+        sa.Column("within_m", sa.Float(), nullable=False),
+        sa.Column("rank", sa.Integer(), nullable=False, comment="1: the largest gap"),
+        sa.Column("area_m2", sa.Float(), nullable=False),
+        sa.Column(
+            "geom_wgs84", Geometry("POLYGON", srid=4326, spatial_index=False), nullable=False
+        ),
+        sa.Column("measured_at", sa.DateTime(), server_default=sa.func.now(), nullable=False),
+        sa.ForeignKeyConstraint(
+            ["collection_id"],
+            ["collections.id"],
+            name=op.f("fk_coverage_gaps_collection_id_collections"),
+            ondelete="CASCADE",
+        ),
+        sa.ForeignKeyConstraint(
+            ["plan_id"],
+            ["capture_plans.id"],
+            name=op.f("fk_coverage_gaps_plan_id_capture_plans"),
+            ondelete="CASCADE",
+        ),
+        sa.PrimaryKeyConstraint("id", name=op.f("pk_coverage_gaps")),
+        sa.UniqueConstraint(
+            "collection_id", "rank", name=op.f("uq_coverage_gaps_collection_id_rank")
+        ),
+        comment="the uncovered polygons of each collection's latest `geolocate coverage`",
+    )
 
 
 def downgrade() -> None:
     # The views on these tables were dropped as the migration run began (schema.drop_views).
+    op.drop_table("coverage_gaps")
     op.drop_index("ix_plan_points_geom", table_name="plan_points")
     op.drop_table("plan_points")
     op.drop_table("capture_plans")
