@@ -135,3 +135,48 @@ def test_bad_coverage_requests_get_one_line_and_exit_2(
         assert done.exit_code == 2, (args, done.output)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], (args, done.stderr)
+
+
+def test_photos_taken_at_a_plan_show_fig_2_per_source(
+    db_url: URL, data_dir: Path, lund: dict[str, Path], tmp_path: Path
+) -> None:
+    """A database photographed at a road + grid plan: the street's queries are covered by
+    the road photos, the two off the street only by the grid (the paper's Fig. 2 a-c)."""
+    with (shared_data() / "lund" / "manifest.csv").open() as f:
+        db = [r for r in csv.DictReader(f) if r["role"] == "db"]
+    street = tmp_path / "street.geojson"
+    line = [[float(r["lon"]), float(r["lat"])] for r in (db[0], db[-1])]
+    street.write_text(json.dumps({"type": "LineString", "coordinates": line}))
+    out = tmp_path / "plan"
+    steps = [
+        ("plan", "roads", str(street), "-o", str(out), "--spacing", "40"),
+        (
+            "plan",
+            "grid",
+            str(lund["region"]),
+            "-o",
+            str(out),
+            "--plan",
+            "street",
+            "--spacing",
+            "60",
+        ),
+    ]
+    for step in steps:
+        done = cli(db_url, data_dir, *step)
+        assert done.exit_code == 0, done.output
+    photos = tmp_path / "photos.csv"  # one photo per planned view, by position only
+    with (out / "points.csv").open() as f, photos.open("w") as w:
+        w.write("path,lat,lon,heading,role\n")
+        for n, r in enumerate(csv.DictReader(f)):
+            w.write(f"v{n}.jpg,{r['lat']},{r['lon']},{r['heading_deg']},db\n")
+    done = cli(db_url, data_dir, "ingest", str(photos), "-c", "planned", "--positions-only")
+    assert done.exit_code == 0, done.output
+    args = ("--queries", str(lund["queries"]), "--plan", "street", "-o", str(tmp_path / "c"))
+    done = cli(db_url, data_dir, "coverage", "-c", "planned", *args, "--json")
+    assert done.exit_code == 0, done.output
+    by_source = json.loads(done.stdout)["queries"]["by_source"]
+    assert by_source["road"]["n_within"] == 14
+    assert by_source["both"]["n_within"] == 16
+    assert by_source["grid"]["n_within"] >= 2
+    assert (tmp_path / "c" / "distances.png").stat().st_size > 0

@@ -6,12 +6,13 @@ index on images.geom each. Over an area (a region, or the plan's points each wid
 cell is uncovered
 when no photo lies within `within` m of its centre (one ST_DWithin index probe per cell,
 no Python loop). Uncovered cells are merged row by row into runs, the runs into polygons.
-"Capture next" ranks candidate points (the plan's, else a lattice `within` apart over the
-area) by the uncovered area within `within` m of each, ties by the distance to the nearest
-photo (the blindest first). Each is ranked on its own: two neighbours may count the same
-area.
+"Capture next" ranks the plan's points by the uncovered area within `within` m of each,
+or for a region the centres of squares that each hold about that much area, by the
+uncovered area in them; ties by the distance to the nearest photo (the blindest first).
+Plan points are ranked each on its own: two neighbours may count the same area.
 """
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,14 +77,27 @@ SELECT pt.source, pt.ordinal, ST_Transform(pt.geom_wgs84, :srid) AS p
 FROM plan_points pt WHERE pt.plan_id = :plan
 """
 
-CANDIDATES_LATTICE = """
-SELECT 'grid'::text AS source,
-       row_number() OVER (ORDER BY j DESC, i)::integer AS ordinal,
-       ST_SetSRID(ST_MakePoint(i * :w, j * :w), :srid) AS p
-FROM (SELECT g, floor(ST_XMin(g) / :w)::bigint AS i0, ceil(ST_XMax(g) / :w)::bigint AS i1,
-             floor(ST_YMin(g) / :w)::bigint AS j0, ceil(ST_YMax(g) / :w)::bigint AS j1
-      FROM cov_area) box, generate_series(i0, i1) i, generate_series(j0, j1) j
-WHERE ST_Intersects(box.g, ST_SetSRID(ST_MakePoint(i * :w, j * :w), :srid))
+# A region's candidates: squares of about the area a capture sees (side within * sqrt(pi),
+# k cells), scored by the uncovered cells in them: one GROUP BY over the cells, no join.
+# Ties (whole squares uncovered) go to the square farthest from any photo, looked up for
+# the best `pool` squares only.
+LATTICE_NEXT = """
+WITH bins AS (
+    SELECT div(i, :k) AS bi, div(j, :k) AS bj, count(*) AS n
+    FROM cov_cells WHERE uncovered GROUP BY 1, 2
+), best AS (
+    SELECT bi, bj, n, ST_SetSRID(ST_MakePoint((bi + 0.5) * :k * :r, (bj + 0.5) * :k * :r),
+                                 :srid) AS p
+    FROM bins ORDER BY n DESC, bj DESC, bi LIMIT :pool
+)
+SELECT 'grid'::text, (row_number() OVER (ORDER BY bj DESC, bi))::integer,
+       ST_Y(ST_Transform(p, 4326)), ST_X(ST_Transform(p, 4326)), n * :r * :r, ST_X(p), ST_Y(p)
+FROM best
+ORDER BY n DESC,
+         (SELECT geom <-> best.p FROM images WHERE collection_id = :c AND status <> 'failed'
+          ORDER BY geom <-> best.p LIMIT 1) DESC NULLS FIRST,
+         bj DESC, bi
+LIMIT :top
 """
 
 NEXT = """
@@ -100,6 +114,34 @@ ORDER BY gain_m2 DESC,
          k.source, k.ordinal
 LIMIT :top
 """
+
+
+# Fig. 2 per source: the nearest photo taken at one of the plan's road (or grid) points,
+# i.e. standing within PLAN_MATCH_M of such a point. The KNN scan walks outwards from the
+# query until a photo passes the filter.
+PLAN_MATCH_M = 2.0
+BY_SOURCE = """
+SELECT q.n, (
+    SELECT ST_Distance(i.geom, q.g) FROM images i
+    WHERE i.collection_id = :c AND i.status <> 'failed' AND EXISTS (
+        SELECT FROM plan_points pt
+        WHERE pt.plan_id = :plan AND pt.source = :source
+          AND ST_DWithin(pt.geom, ST_Transform(i.geom_wgs84, pt.srid), :tol))
+    ORDER BY i.geom <-> q.g LIMIT 1)
+FROM cov_queries q ORDER BY q.n
+"""
+
+
+def nearest_by_source(conn: Connection, collection_id: int, plan_id: int) -> dict[str, list[Any]]:
+    """Per query (as staged by `nearest`): the distance to the nearest photo of each source."""
+    found = {}
+    for source in ("road", "grid"):
+        rows = conn.execute(
+            text(BY_SOURCE),
+            {"c": collection_id, "plan": plan_id, "source": source, "tol": PLAN_MATCH_M},
+        ).all()
+        found[source] = [r[1] for r in rows]
+    return found
 
 
 @dataclass(frozen=True)
@@ -192,10 +234,16 @@ def uncovered(
             "ST_AsGeoJSON(g, 2) FROM cov_uncovered ORDER BY rank"
         )
     ).all()
-    candidates = CANDIDATES_PLAN if area.plan_id is not None else CANDIDATES_LATTICE
-    ranked = conn.execute(
-        text(NEXT.format(candidates=candidates)), {**params, "plan": area.plan_id, "top": top}
-    ).all()
+    if area.plan_id is not None:
+        ranked = conn.execute(
+            text(NEXT.format(candidates=CANDIDATES_PLAN)),
+            {**params, "plan": area.plan_id, "top": top},
+        ).all()
+    else:
+        k = max(1, round(within_m * math.sqrt(math.pi) / resolution_m))
+        ranked = conn.execute(
+            text(LATTICE_NEXT), {**params, "k": k, "top": top, "pool": 50 * top}
+        ).all()
     outline = conn.execute(text("SELECT ST_AsGeoJSON(g, 2) FROM cov_area")).scalar_one()
     cell_m2 = resolution_m**2
     return {

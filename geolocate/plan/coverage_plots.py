@@ -15,22 +15,26 @@ def _pyplot() -> Any:
     return plt
 
 
-def histogram(distances: list[float], within_m: float, path: Path) -> None:
-    """How far each query is from its nearest database photo (the paper's Fig. 2)."""
+def histogram(panels: dict[str, list[float | None]], within_m: float, path: Path) -> None:
+    """How far each query is from its nearest database photo (the paper's Fig. 2): one
+    panel per set of photos; a query with no such photo at all is counted in the title."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
-    inside = sum(d <= within_m for d in distances)
-    top = max([*distances, within_m * 2])
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(6.4, 3.2 * len(panels)), dpi=110, squeeze=False
+    )
+    known = [d for ds in panels.values() for d in ds if d is not None]
+    top = max([*known, within_m * 2])
     step = max(1.0, within_m / 5)
     bins = [k * step for k in range(math.ceil(top / step) + 1)]
-    ax.hist(distances, bins=bins, color="#4878a8", edgecolor="white")
-    ax.axvline(within_m, color="#c0392b", linestyle="--", label=f"{within_m:g} m")
-    ax.set_xlabel("distance to the nearest database photo (m)")
-    ax.set_ylabel("queries")
-    ax.set_title(
-        f"{inside} of {len(distances)} queries have a database photo within {within_m:g} m"
-    )
-    ax.legend()
+    for ax, (name, distances) in zip(axes[:, 0], panels.items(), strict=True):
+        shown = [d for d in distances if d is not None]
+        inside = sum(d <= within_m for d in shown)
+        ax.hist(shown, bins=bins, color="#4878a8", edgecolor="white")
+        ax.axvline(within_m, color="#c0392b", linestyle="--", label=f"{within_m:g} m")
+        ax.set_ylabel("queries")
+        ax.set_title(f"{name}: {inside} of {len(distances)} queries have one within {within_m:g} m")
+        ax.legend()
+    axes[-1, 0].set_xlabel("distance to the nearest database photo (m)")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

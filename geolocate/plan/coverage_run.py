@@ -14,7 +14,7 @@ from geolocate.catalogue import collections
 from geolocate.errors import ConfigError, InvalidOption
 from geolocate.evaluate.truth import load_queries
 from geolocate.plan import store
-from geolocate.plan.coverage import Area, nearest, sample_images, uncovered
+from geolocate.plan.coverage import Area, nearest, nearest_by_source, sample_images, uncovered
 from geolocate.plan.coverage_plots import coverage_map, histogram
 from geolocate.plan.inputs import read_region
 
@@ -59,12 +59,17 @@ def measure(
         coll = collections.require(conn, name)
         report |= {"collection": coll.name, "srid": coll.srid}
         per_query = nearest(conn, coll.id, coll.srid, cases) if cases else []
+        chosen = None if plan is None else store.require(conn, plan)
+        if per_query and chosen is not None:
+            by_source = nearest_by_source(conn, coll.id, chosen.id)
+            for n, q in enumerate(per_query):
+                q["distance_road_m"] = by_source["road"][n]
+                q["distance_grid_m"] = by_source["grid"][n]
         area = None
         if area_geojson is not None:
             store.stage(conn, "cov_region", [area_geojson])
             area = uncovered(conn, coll.id, coll.srid, Area(region=True), within_m, resolution, top)
-        elif plan is not None:
-            chosen = store.require(conn, plan)
+        elif chosen is not None:
             area = uncovered(
                 conn, coll.id, coll.srid, Area(plan_id=chosen.id), within_m, resolution, top
             )
@@ -85,6 +90,8 @@ def measure(
             "median_distance_m": statistics.median(distances) if distances else None,
             "per_query": [{k: v for k, v in q.items() if k != "local"} for q in per_query],
         }
+        if "distance_road_m" in per_query[0]:  # Fig. 2 (a) road, (b) grid, (c) both
+            report["queries"]["by_source"] = _by_source(per_query, within_m)
     if area is not None:
         report["area"] = {
             "source": "region" if region is not None else "plan",
@@ -100,6 +107,20 @@ def measure(
         report["files"] = _write(out_dir, report, per_query, area, images, coll.srid, within_m)
     report["seconds"] = round(time.perf_counter() - t0, 3)
     return report
+
+
+def _by_source(per_query: list[dict[str, Any]], within_m: float) -> dict[str, Any]:
+    """The share within `within_m` of a photo from the plan's roads, grid, or either."""
+    found = {}
+    for name, keys in (
+        ("road", ("distance_road_m",)),
+        ("grid", ("distance_grid_m",)),
+        ("both", ("distance_road_m", "distance_grid_m")),
+    ):
+        near = [min((q[k] for k in keys if q[k] is not None), default=None) for q in per_query]
+        inside = sum(d is not None and d <= within_m for d in near)
+        found[name] = {"n_within": inside, "share_within": inside / len(per_query)}
+    return found
 
 
 def _write(
@@ -130,8 +151,20 @@ def _write(
                     )
                 )
         files["distances_csv"] = str(path)
-        shown = [q["distance_m"] for q in per_query if q["distance_m"] is not None]
-        histogram(shown, within_m, out_dir / "distances.png")
+        panels = {"all photos": [q["distance_m"] for q in per_query]}
+        if "distance_road_m" in per_query[0]:
+            panels = {
+                "(a) road photos": [q["distance_road_m"] for q in per_query],
+                "(b) grid photos": [q["distance_grid_m"] for q in per_query],
+                "(c) road + grid": [
+                    min(
+                        (d for d in (q["distance_road_m"], q["distance_grid_m"]) if d is not None),
+                        default=None,
+                    )
+                    for q in per_query
+                ],
+            }
+        histogram(panels, within_m, out_dir / "distances.png")
         files["histogram_png"] = str(out_dir / "distances.png")
     if area is not None:
         features = [
