@@ -7,8 +7,9 @@ cell is uncovered
 when no photo lies within `within` m of its centre (one ST_DWithin index probe per cell,
 no Python loop). Uncovered cells are merged row by row into runs, the runs into polygons.
 "Capture next" ranks the plan's points by the uncovered area within `within` m of each,
-or for a region the centres of squares that each hold about that much area, by the
-uncovered area in them; ties by the distance to the nearest photo (the blindest first).
+or for a region the centres of squares that each hold about that much area (one per
+district, so that the list spreads), by the uncovered area in them; ties by the distance
+to the nearest photo (the blindest first).
 Plan points are ranked each on its own: two neighbours may count the same area.
 """
 
@@ -79,16 +80,20 @@ FROM plan_points pt WHERE pt.plan_id = :plan
 
 # A region's candidates: squares of about the area a capture sees (side within * sqrt(pi),
 # k cells), scored by the uncovered cells in them: one GROUP BY over the cells, no join.
-# Ties (whole squares uncovered) go to the square farthest from any photo, looked up for
-# the best `pool` squares only.
+# So that the list spreads over the region instead of crowding into its blindest corner,
+# each district (m x m squares, about 4 x top districts over the area) offers one square,
+# the fullest, nearest the district's centre on ties; then the blindest (farthest from
+# any photo, looked up for these few only) lead among equals.
 LATTICE_NEXT = """
 WITH bins AS (
     SELECT div(i, :k) AS bi, div(j, :k) AS bj, count(*) AS n
     FROM cov_cells WHERE uncovered GROUP BY 1, 2
 ), best AS (
-    SELECT bi, bj, n, ST_SetSRID(ST_MakePoint((bi + 0.5) * :k * :r, (bj + 0.5) * :k * :r),
-                                 :srid) AS p
-    FROM bins ORDER BY n DESC, bj DESC, bi LIMIT :pool
+    SELECT DISTINCT ON (div(bi, :m), div(bj, :m)) bi, bj, n,
+           ST_SetSRID(ST_MakePoint((bi + 0.5) * :k * :r, (bj + 0.5) * :k * :r), :srid) AS p
+    FROM bins
+    ORDER BY div(bi, :m), div(bj, :m), n DESC,
+             abs(mod(bi, :m) - :m / 2.0) + abs(mod(bj, :m) - :m / 2.0), bj, bi
 )
 SELECT 'grid'::text, (row_number() OVER (ORDER BY bj DESC, bi))::integer,
        ST_Y(ST_Transform(p, 4326)), ST_X(ST_Transform(p, 4326)), n * :r * :r, ST_X(p), ST_Y(p)
@@ -241,9 +246,8 @@ def uncovered(
         ).all()
     else:
         k = max(1, round(within_m * math.sqrt(math.pi) / resolution_m))
-        ranked = conn.execute(
-            text(LATTICE_NEXT), {**params, "k": k, "top": top, "pool": 50 * top}
-        ).all()
+        m = max(1, round(math.sqrt(size / (4 * top)) / (k * resolution_m)))
+        ranked = conn.execute(text(LATTICE_NEXT), {**params, "k": k, "m": m, "top": top}).all()
     outline = conn.execute(text("SELECT ST_AsGeoJSON(g, 2) FROM cov_area")).scalar_one()
     cell_m2 = resolution_m**2
     return {
