@@ -121,7 +121,13 @@ def coverage_map(
             zorder=5,
         )
     ax.set_aspect("equal")
-    ax.autoscale_view()
+    if outline is not None:  # the area, not every photo or query of the collection
+        (x0, y0), (x1, y1) = outline.get_extents().get_points()
+        pad = 0.04 * max(x1 - x0, y1 - y0)
+        ax.set_xlim(x0 - pad, x1 + pad)
+        ax.set_ylim(y0 - pad, y1 + pad)
+    else:
+        ax.autoscale_view()
     x0, x1 = ax.get_xlim()
     y0, y1 = ax.get_ylim()
     bar = _nice((x1 - x0) / 4)
