@@ -61,7 +61,7 @@ def test_same_seed_gives_identical_bytes_with_any_number_of_workers(
     result = run("synth", "city", str(again), *CITY, "--seed", "5", "--workers", "2")
     assert result.exit_code == 0, result.output
     a, b = tree(city), tree(again)
-    assert len(a) == 36 + 8 + 2
+    assert len(a) == 36 + 8 + 3  # the photos, manifest.csv, world.json, roads.geojson
     assert a == b
 
 
