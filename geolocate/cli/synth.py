@@ -48,7 +48,8 @@ Contrast = Annotated[
 @app.command()
 def city(
     out_dir: Annotated[
-        Path, typer.Argument(help="Folder for db/, query/, manifest.csv, world.json.")
+        Path,
+        typer.Argument(help="Folder for db/, query/, manifest.csv, world.json, roads.geojson."),
     ],
     images: Annotated[
         int, typer.Option("--images", help="Database images (12 per sample point).")

@@ -234,8 +234,8 @@ def make_city(
             by_facade.setdefault(f, []).append(job.path)
     matches = [sorted({p for f in facades for p in by_facade.get(f, [])}) for facades in q_seen]
     _write_manifest(out_dir / "manifest.csv", db, queries, matches)
-    _write_world(out_dir / "world.json", world, params, queries, kinds, q_seen)
     write_roads(out_dir / "roads.geojson", world.layout, world.origin)
+    _write_world(out_dir / "world.json", world, params, queries, kinds, q_seen)  # last: done
     return CityResult(
         out_dir=out_dir,
         n_db=len(db),
