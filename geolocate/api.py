@@ -77,6 +77,30 @@ class Geolocate:
         with self.engine.connect() as conn:
             return collections.overview(conn)
 
+    def plan_roads(self, roads: str | Path, out_dir: str | Path, **options: Any) -> dict[str, Any]:
+        """A capture plan along roads (GeoJSON or .osm.pbf): ``name=``, ``spacing_m=``,
+        ``views=Views(...)``, ``highway=``, ``max_points=``. Returns the plan's report."""
+        from geolocate.plan.build import plan_roads
+
+        return plan_roads(self.engine, Path(roads), Path(out_dir), **options)
+
+    def plan_grid(self, region: str | Path, out_dir: str | Path, **options: Any) -> dict[str, Any]:
+        """A grid over a GeoJSON region away from the plan's road points: ``name=`` (the
+        plan to extend), ``spacing_m=``, ``away_m=``, ``max_points=``."""
+        from geolocate.plan.build import plan_grid
+
+        return plan_grid(self.engine, Path(region), Path(out_dir), **options)
+
+    def coverage(self, collection: str | None = None, **options: Any) -> dict[str, Any]:
+        """Where ``collection`` has no photo within ``within_m``: ``queries=``, ``region=``
+        or ``plan=``, ``resolution_m=``, ``top=``, ``out_dir=``. Returns the numbers."""
+        from geolocate.plan.coverage_run import measure
+
+        for key in ("queries", "region", "out_dir"):
+            if options.get(key) is not None:
+                options[key] = Path(options[key])
+        return measure(self.engine, collection, **options)
+
     def ingest(
         self,
         sources: str | Path | Sequence[str | Path],

@@ -217,3 +217,14 @@ def test_bad_inputs_get_one_line_and_exit_2(db_url: URL, data_dir: Path, tmp_pat
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], (args, done.stderr)
         assert "Traceback" not in done.output
+
+
+def test_the_python_api_makes_the_same_plan(
+    db_url: URL, data_dir: Path, roads: Path, tmp_path: Path
+) -> None:
+    from geolocate.api import open_handle
+
+    with open_handle(data_dir, db_url.render_as_string(hide_password=False)) as g:
+        report = g.plan_roads(roads, tmp_path / "api", spacing_m=80.0)
+    assert (report["plan"], report["n_road_points"], report["n_views"]) == ("town", 16, 192)
+    assert (tmp_path / "api" / "points.csv").read_text().count("\n") == 1 + 192
