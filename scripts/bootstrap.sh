@@ -40,7 +40,16 @@ if ! command -v ogrinfo >/dev/null && command -v apt-get >/dev/null; then
         gdal-bin || echo "gdal-bin not installed: the GIS layer tests will be skipped" >&2
 fi
 
-# Optional, for one test only (the report page in a browser): GEOLOCATE_BROWSER_TESTS=1.
+# The map page of `geolocate serve` uses Leaflet, installed as a system package (never
+# copied into this repository); without it the page says what to install.
+if [ ! -f /usr/share/javascript/leaflet/leaflet.js ] && command -v apt-get >/dev/null; then
+    echo "installing libjs-leaflet (the map page of geolocate serve)..."
+    { sudo_ apt-get update -q &&
+        sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+            libjs-leaflet; } || echo "libjs-leaflet not installed: the map page will say so" >&2
+fi
+
+# Optional, for the browser tests only (the report page, the map page): GEOLOCATE_BROWSER_TESTS=1.
 if [ "${GEOLOCATE_BROWSER_TESTS:-0}" = 1 ] && ! command -v chromium >/dev/null; then
     echo "installing chromium (GEOLOCATE_BROWSER_TESTS=1)..."
     sudo_ env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \

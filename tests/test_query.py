@@ -5,12 +5,12 @@ import os
 import shutil
 from pathlib import Path
 
-from flow import cli, metres, prepared
+import pytest
+from flow import cli, ingested, metres, prepared
 from photos import bomb, manifest, shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 
-from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.workspace import Workspace
 
 
@@ -21,6 +21,7 @@ def queries(set_name: str) -> list[tuple[Path, dict[str, str]]]:
     ]
 
 
+@pytest.mark.slow
 def test_lund_queries_land_within_30_m(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=6)
     with engine.connect() as conn:
@@ -36,6 +37,7 @@ def test_lund_queries_land_within_30_m(engine: Engine, db_url: URL, tmp_path: Pa
         assert len(answer["explain"]["cells_searched"]) == n_cells
 
 
+@pytest.mark.slow
 def test_brighton_queries_land_within_80_m(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "brighton", n_max=6)
     for photo, truth in queries("brighton"):
@@ -46,6 +48,7 @@ def test_brighton_queries_land_within_80_m(engine: Engine, db_url: URL, tmp_path
         assert metres(top["lat"], top["lon"], float(truth["lat"]), float(truth["lon"])) <= 80
 
 
+@pytest.mark.slow
 def test_prior_selects_cells_and_filters_results(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
@@ -145,6 +148,7 @@ def test_prior_selects_cells_and_filters_results(
         assert metres(top["lat"], top["lon"], lat, lon) <= 30, name
 
 
+@pytest.mark.slow
 def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=100)
     with engine.connect() as conn:
@@ -184,15 +188,12 @@ def test_damaged_index_is_detected_and_rebuilt(engine: Engine, db_url: URL, tmp_
     assert again == []  # nothing stale
 
 
+@pytest.mark.slow
 def test_missing_steps_and_bad_input_are_one_line_errors(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:
     photo, _ = queries("lund")[0]
-    ingest(
-        Workspace(engine, tmp_path, "lund"),
-        [shared_data() / "lund" / "manifest.csv"],
-        IngestOptions(role="db", workers=2),
-    )
+    ingested(engine, db_url, tmp_path, "lund")
     no_cells = cli(db_url, tmp_path, "query", str(photo), "-c", "lund")
     assert no_cells.exit_code == 1 and "geolocate cells build" in no_cells.output
     assert cli(db_url, tmp_path, "cells", "build", "-c", "lund", "--n-max", "100").exit_code == 0
@@ -224,6 +225,7 @@ def test_missing_steps_and_bad_input_are_one_line_errors(
     assert none.exit_code == 2 and f"--batch {empty}: the folder holds no photo" in none.output
 
 
+@pytest.mark.slow
 def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_path: Path) -> None:
     prepared(engine, db_url, tmp_path, "lund", n_max=100)
     folder = tmp_path / "q"
@@ -258,6 +260,7 @@ def test_batch_json_lines_and_match_drawing(engine: Engine, db_url: URL, tmp_pat
     assert (tmp_path / "folder" / f"{photo.stem}.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_pooled_verification_stops_early_without_changing_the_answer(
     engine: Engine, db_url: URL, tmp_path: Path
 ) -> None:

@@ -12,7 +12,9 @@ from contextlib import contextmanager
 from datetime import datetime
 from enum import IntEnum
 
-from geolocate.catalogue.sql import DB, one, scalar
+from sqlalchemy import Engine
+
+from geolocate.catalogue.sql import DB, one, rows, scalar
 from geolocate.errors import GeolocateError
 
 
@@ -23,6 +25,17 @@ class Lock(IntEnum):
     CELLS = 0x63656C6C  # 'cell': a collection's cell set builds and updates
     INDEX = 0x696478  # 'idx': one cell's index build (key: the cell id)
     PARTITIONS = 0x70617274  # 'part': one IKdt/DKdt partition set's build (key: the set id)
+    # 'sch': the catalogue's schema (key 0). Migrations and the re-apply of db/*.sql hold it
+    # alone; reading the schema's state shares it (the drift check reads view definitions
+    # that a re-apply drops and recreates).
+    SCHEMA = 0x736368
+    # 'use': a collection being queried or evaluated (key: the collection id). Every
+    # Localizer and evaluation shares it; `collections delete` takes it alone.
+    USE = 0x757365
+    # 'wrt': the catalogue being written (key 0). Every job that writes it shares it for its
+    # run (ingest, features, cells, indexes, evaluate, calibrate, delete, gc); `db
+    # downgrade` takes it alone without waiting, so it never drops a column under one.
+    WRITE = 0x777274
 
 
 def try_lock(conn: DB, kind: Lock, key: int, *, shared: bool = False) -> bool:
@@ -53,6 +66,17 @@ def holder(conn: DB, kind: Lock, key: int) -> tuple[int, datetime] | None:
     return None if row is None else (int(row.pid), row.backend_start)
 
 
+def holders(conn: DB, kind: Lock, key: int) -> list[int]:
+    """PostgreSQL pids of every session holding the lock."""
+    found = rows(
+        conn,
+        "SELECT DISTINCT pid FROM pg_locks WHERE locktype = 'advisory' "
+        "AND classid = %(k)s::oid AND objid = %(c)s::oid AND granted ORDER BY pid",
+        {"k": int(kind), "c": key},
+    )
+    return [int(r.pid) for r in found]
+
+
 def describe_holder(conn: DB, kind: Lock, key: int) -> str:
     """' (PostgreSQL pid N, connected ...)' for messages, or '' when nobody holds it."""
     found = holder(conn, kind, key)
@@ -70,3 +94,15 @@ def exclusive(
         yield
     finally:
         unlock(conn, kind, key)
+
+
+@contextmanager
+def held(engine: Engine, kind: Lock, key: int, *, shared: bool = False) -> Iterator[None]:
+    """Wait for the lock and hold it for the block, on a connection of its own in autocommit:
+    the lock outlives the transactions the block runs on other connections."""
+    with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+        lock(conn, kind, key, shared=shared)
+        try:
+            yield
+        finally:
+            unlock(conn, kind, key, shared=shared)

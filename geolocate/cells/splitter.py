@@ -28,7 +28,7 @@ from geolocate.cells.geometry import (
 from geolocate.cells.points import Circle, Scratch, StagedPoints, Workers
 from geolocate.errors import EmptyCollection, InvalidOption
 from geolocate.progress import Progress, note, silent
-from geolocate.workspace import Workspace
+from geolocate.workspace import Workspace, writes
 
 COUNTS = ("images", "features")
 MAX_DEPTH = 60
@@ -189,6 +189,7 @@ def split(
     return leaves, levels
 
 
+@writes
 def build_dynamic(
     ws: Workspace, options: DynamicOptions, progress: Progress = silent, *, overwrite: bool = False
 ) -> BuildReport:
@@ -227,7 +228,10 @@ def _split_staged(
                 "first, or count images"
             )
     t = time.perf_counter()
-    root = root_circle(pub, tmp.points)
+    x, y, r = root_circle(pub, tmp.points)
+    # Every position in one place (one image, or photos sharing a GPS fix) gives a circle
+    # of radius 0; no cell is smaller than the minimum radius (as in an update's roots).
+    root = (x, y, max(r, options.min_radius))
     seconds["root"] = time.perf_counter() - t
     note(progress, f"{tmp.n_points:,} positions staged; root circle radius {root[2]:,.0f} m")
     t = time.perf_counter()

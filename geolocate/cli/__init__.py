@@ -29,6 +29,7 @@ app = typer.Typer(
     "  geolocate ogc --port 8081           the GIS layers as OGC API - Features\n"
     "  geolocate plan roads R -o plan/     where to capture: points along roads, a grid\n"
     "  geolocate coverage -c lund --region R  where the database has no photo within 50 m\n"
+    "  geolocate serve -c lund             an HTTP API (and map page) on the indexes\n"
     "  geolocate synth city /tmp/city      render a synthetic test city\n"
     "  geolocate demo                      the whole flow on a synthetic city",
     no_args_is_help=True,
@@ -89,6 +90,7 @@ from geolocate.cli import ogc as _ogc  # noqa: E402
 from geolocate.cli import plan as _plan  # noqa: E402
 from geolocate.cli import query as _query  # noqa: E402
 from geolocate.cli import report as _report  # noqa: E402
+from geolocate.cli import serve as _serve  # noqa: E402
 from geolocate.cli import synth as _synth  # noqa: E402
 
 app.add_typer(_db.app, name="db")
@@ -106,6 +108,7 @@ app.command("ogc")(_ogc.ogc)
 app.add_typer(_plan.app, name="plan")
 app.command("coverage")(_coverage.coverage)
 app.command("demo")(_demo.demo)
+app.command("serve")(_serve.serve)
 app.add_typer(_synth.app, name="synth")
 
 
