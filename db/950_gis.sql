@@ -29,6 +29,8 @@ EXCEPTION
 END
 $$;
 
+DROP VIEW IF EXISTS gis.coverage;
+DROP VIEW IF EXISTS gis.plan_points;
 DROP VIEW IF EXISTS gis.query_results;
 DROP VIEW IF EXISTS gis.cell_membership;
 DROP VIEW IF EXISTS gis.cells;
@@ -153,13 +155,51 @@ COMMENT ON VIEW gis.query_results IS
     'one line (WGS84) per evaluated query from its truth to its estimate; right_rank: rank '
     'of the first result within within_m of the truth (NULL: none); id: run_id << 32 | ordinal';
 
+-- One point per point of each capture plan (`geolocate plan`): where to photograph.
+CREATE VIEW gis.plan_points AS
+SELECT
+    pt.id,
+    p.name                                           AS plan,
+    pt.plan_id,
+    pt.source                                        AS sampling,
+    pt.ordinal,
+    (p.params ->> 'headings')::integer               AS headings,
+    (p.params ->> 'fov_deg')::double precision       AS fov_deg,
+    pt.geom_wgs84::geometry(Point, 4326)             AS geom
+FROM plan_points pt
+JOIN capture_plans p ON p.id = pt.plan_id;
+COMMENT ON VIEW gis.plan_points IS
+    'one point (WGS84) per capture plan point; sampling: road or grid (plan_points.source); '
+    'headings views each';
+
+-- One polygon per gap of each collection's latest coverage (`geolocate coverage`): where
+-- no database photo lies within within_m.
+CREATE VIEW gis.coverage AS
+SELECT
+    g.id,
+    c.name                                           AS collection,
+    g.collection_id,
+    p.name                                           AS plan,
+    g.within_m,
+    g.rank,
+    g.area_m2,
+    g.measured_at,
+    g.geom_wgs84::geometry(Polygon, 4326)            AS geom
+FROM coverage_gaps g
+JOIN collections c ON c.id = g.collection_id
+LEFT JOIN capture_plans p ON p.id = g.plan_id;
+COMMENT ON VIEW gis.coverage IS
+    'one polygon (WGS84) per uncovered gap of each collection''s latest coverage: no '
+    'database photo within within_m; rank 1: the largest';
+
 -- The reader sees these layers and nothing else (views read the tables with their owner's
 -- rights). Granted again on every apply: dropping a view drops its grants.
 DO $$
 BEGIN
     IF EXISTS (SELECT FROM pg_roles WHERE rolname = 'geolocate_reader') THEN
         GRANT USAGE ON SCHEMA gis TO geolocate_reader;
-        GRANT SELECT ON gis.images, gis.cells, gis.cell_membership, gis.query_results
+        GRANT SELECT ON gis.images, gis.cells, gis.cell_membership, gis.query_results,
+            gis.plan_points, gis.coverage
             TO geolocate_reader;
     END IF;
 END
