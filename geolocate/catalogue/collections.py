@@ -17,7 +17,7 @@ from geolocate.errors import (
     NotReady,
 )
 
-_COLUMNS = "id, name, srid, feature_params, upright"
+_COLUMNS = "id, name, srid, feature_params, upright, query_params, upright_source, upright_evidence"
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,11 @@ class Collection:
     # Photos upright: the rotation filter is absolute; false: relative to each image pair's
     # dominant rotation (nadir drone photos, phones held any way). A query-time setting.
     upright: bool = True
+    # The SIFT settings queries extract with, where they differ from the database's: a
+    # query may take more features from a larger image (its time only, no memory).
+    query_params: dict[str, Any] | None = None
+    upright_source: str = "default"  # who set upright: default, user, or data
+    upright_evidence: dict[str, Any] | None = None  # what index build's check measured
 
     @property
     def max_side(self) -> int:
@@ -37,6 +42,16 @@ class Collection:
     @property
     def max_features(self) -> int:
         return int(self.require_features()["max_features"])
+
+    @property
+    def query_max_side(self) -> int:
+        """The long side queries are downscaled to (the database's unless set)."""
+        return int((self.query_params or {}).get("max_side") or self.max_side)
+
+    @property
+    def query_max_features(self) -> int:
+        """SIFT features a query keeps (the database's unless set)."""
+        return int((self.query_params or {}).get("max_features") or self.max_features)
 
     def require_features(self) -> dict[str, Any]:
         """The SIFT settings its features were made with; NotReady when it has none yet."""
@@ -51,7 +66,16 @@ class Collection:
 
 def _of(row: Any) -> Collection:
     params = dict(row.feature_params) if row.feature_params else None
-    return Collection(int(row.id), str(row.name), int(row.srid), params, bool(row.upright))
+    return Collection(
+        int(row.id),
+        str(row.name),
+        int(row.srid),
+        params,
+        bool(row.upright),
+        dict(row.query_params) if row.query_params else None,
+        str(row.upright_source),
+        dict(row.upright_evidence) if row.upright_evidence else None,
+    )
 
 
 def find(conn: DB, name: str) -> Collection | None:
@@ -197,15 +221,44 @@ def claim_feature_params(conn: DB, collection: Collection, params: dict[str, int
     return replace(collection, feature_params=dict(stored))
 
 
-def set_upright(conn: DB, collection: Collection, upright: bool) -> Collection:
+def set_upright(
+    conn: DB, collection: Collection, upright: bool, source: str = "user"
+) -> Collection:
     """Set whether the collection's photos are upright (it changes queries only: no index
-    or cell depends on it)."""
+    or cell depends on it); ``source``: who decided (a user's choice the data never
+    overrides, see :mod:`geolocate.index.upright`)."""
     scalar(
         conn,
-        "UPDATE collections SET upright = %(u)s WHERE id = %(c)s RETURNING id",
-        {"c": collection.id, "u": upright},
+        "UPDATE collections SET upright = %(u)s, upright_source = %(s)s WHERE id = %(c)s "
+        "RETURNING id",
+        {"c": collection.id, "u": upright, "s": source},
     )
-    return replace(collection, upright=upright)
+    return replace(collection, upright=upright, upright_source=source)
+
+
+def record_upright_evidence(conn: DB, collection: Collection, evidence: dict[str, Any]) -> None:
+    """Store what the data showed about the photos' rotation (``collections list``)."""
+    scalar(
+        conn,
+        "UPDATE collections SET upright_evidence = %(e)s::jsonb WHERE id = %(c)s RETURNING id",
+        {"c": collection.id, "e": json.dumps(evidence)},
+    )
+
+
+QUERY_KEYS = ("max_features", "max_side")
+
+
+def set_query_params(conn: DB, collection: Collection, params: dict[str, int]) -> Collection:
+    """Set the SIFT settings queries of the collection extract with; a value of 0 means
+    the database's again (no key left: NULL). The database's features are untouched."""
+    merged = {**(collection.query_params or {}), **params}
+    kept = {k: int(v) for k, v in merged.items() if k in QUERY_KEYS and v}
+    scalar(
+        conn,
+        "UPDATE collections SET query_params = %(p)s::jsonb WHERE id = %(c)s RETURNING id",
+        {"c": collection.id, "p": json.dumps(kept) if kept else None},
+    )
+    return replace(collection, query_params=kept or None)
 
 
 def default_name(conn: DB) -> str:
@@ -243,7 +296,8 @@ def overview(conn: DB) -> list[dict[str, Any]]:
     found = rows(
         conn,
         """
-        SELECT s.name, s.srid, s.upright, s.n_images, s.n_ready, s.n_registered, s.n_failed,
+        SELECT s.name, s.srid, s.upright, c.upright_source, c.upright_evidence,
+               c.feature_params, c.query_params, s.n_images, s.n_ready, s.n_registered, s.n_failed,
                s.n_features, s.n_ingest_failures, s.created_at,
                ST_XMin(s.extent_wgs84) AS west, ST_YMin(s.extent_wgs84) AS south,
                ST_XMax(s.extent_wgs84) AS east, ST_YMax(s.extent_wgs84) AS north,
@@ -253,6 +307,7 @@ def overview(conn: DB) -> list[dict[str, Any]]:
                (SELECT count(*) FROM evaluation_runs r
                 WHERE r.collection_id = s.collection_id) AS n_runs
         FROM collection_stats s
+        JOIN collections c ON c.id = s.collection_id
         LEFT JOIN cell_sets cs ON cs.id = current_cell_set(s.collection_id)
         ORDER BY s.name
         """,

@@ -13,6 +13,7 @@ from geolocate.cli.options import AsJson
 from geolocate.database import open_catalogue
 from geolocate.errors import ConfigError
 from geolocate.housekeeping.delete import delete_collection
+from geolocate.query.extract import MIN_SIDE
 from geolocate.words import plural
 
 app = typer.Typer(
@@ -50,6 +51,8 @@ def list_(ctx: typer.Context, as_json: AsJson = False) -> None:
             f"({c['n_ready']:,} ready{f', {failed:,} failed' if failed else ''}), "
             f"{plural(c['n_features'], 'feature')}, {_cells(c)}, {plural(c['n_runs'], 'run')}"
             + ("" if c["upright"] else ", not upright")
+            + _upright_note(c)
+            + ("" if not c["query_params"] else f", queries {_query(c['query_params'])}")
             + (
                 ""
                 if box is None
@@ -71,22 +74,74 @@ def set_(
             show_default=False,
         ),
     ] = None,
+    query_max_features: Annotated[
+        int | None,
+        typer.Option(
+            "--query-max-features",
+            help="SIFT features its queries keep (may exceed the database's: query time "
+            "only); 0: as the database.",
+            min=0,
+            show_default=False,
+        ),
+    ] = None,
+    query_max_side: Annotated[
+        int | None,
+        typer.Option(
+            "--query-max-side",
+            help="Long side (px) its query photos are downscaled to; 0: as the database.",
+            min=0,
+            show_default=False,
+        ),
+    ] = None,
     as_json: AsJson = False,
 ) -> None:
     """Change a collection's settings. They apply to the next query: no cell or index
     depends on them.
 
-    Example: geolocate collections set brighton --no-upright
+    Examples:
+
+    \b
+      geolocate collections set brighton --no-upright
+      geolocate collections set lund --query-max-features 4000 --query-max-side 1600
     """
-    if upright is None:
-        raise ConfigError("nothing to set: give --upright or --no-upright")
+    query = {
+        k: v
+        for k, v in (("max_features", query_max_features), ("max_side", query_max_side))
+        if v is not None
+    }
+    if upright is None and not query:
+        raise ConfigError(
+            "nothing to set: give --upright or --no-upright, or --query-max-features or "
+            "--query-max-side"
+        )
+    if query.get("max_side", 0) and query["max_side"] < MIN_SIDE:
+        raise ConfigError(f"--query-max-side {query['max_side']}: give at least {MIN_SIDE} px")
     engine = open_catalogue(settings_of(ctx))
     with engine.begin() as conn:
-        col = collections.set_upright(conn, collections.require(conn, name), upright)
+        col = collections.require(conn, name)
+        if upright is not None:
+            col = collections.set_upright(conn, col, upright)
+        if query:
+            col = collections.set_query_params(conn, col, query)
+    said: list[str] = []
+    if upright is not None:
+        said.append(f"upright {'true' if col.upright else 'false'}")
+    if query:
+        said.append(f"queries {_query(col.query_params)}")
     if as_json:
-        typer.echo(jsonio.dumps({"collection": col.name, "upright": col.upright}))
+        shown: dict[str, Any] = {"collection": col.name, "upright": col.upright}
+        if query:
+            shown["query_params"] = col.query_params
+        typer.echo(jsonio.dumps(shown))
         return
-    out.print(f"collection {col.name!r}: upright {'true' if col.upright else 'false'}")
+    out.print(f"collection {col.name!r}: {', '.join(said)}")
+
+
+def _query(params: dict[str, Any] | None) -> str:
+    """How its queries extract, as `collections set` and `list` say it."""
+    if not params:
+        return "as the database"
+    return ", ".join(f"{k.replace('_', ' ')} {v:,}" for k, v in params.items())
 
 
 @app.command()
@@ -125,6 +180,17 @@ def delete(
             f"warning: {folder} could not be removed (a read-only or busy filesystem?): no "
             "row points to it any more; remove it by hand"
         )
+
+
+def _upright_note(c: dict[str, Any]) -> str:
+    """What the data showed about rotation, when it was looked at."""
+    seen = c["upright_evidence"]
+    if not seen:
+        return ""
+    share = f"{seen['rotated_share']:.0%} of {plural(seen['pairs'], 'verified pair')} rotated"
+    if c["upright_source"] == "user" and seen.get("disagrees"):
+        return f" (set by the user; the data disagrees: {share})"
+    return f" ({share})"
 
 
 def _count(n: int, many: str) -> str:

@@ -25,6 +25,8 @@ from geolocate.cli.options import (
     MinConfidence,
     Placement,
     Preselect,
+    QueryMaxFeatures,
+    QueryMaxSide,
     Quiet,
     Scheduler,
     SearchPlacement,
@@ -113,6 +115,8 @@ def evaluate(
     preselect: Preselect = MatchParams.preselect,
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
     min_confidence: MinConfidence = PoolParams.unknown_below,
+    max_features: QueryMaxFeatures = None,
+    max_side: QueryMaxSide = None,
     memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
     workers: Annotated[
         int,
@@ -180,6 +184,7 @@ def evaluate(
     \b
       geolocate evaluate -c city --queries city/manifest.csv --plots -o results/
       geolocate evaluate -c lund --queries lund/ --prior truth:200 --json
+      geolocate evaluate -c lund --queries lund/ --max-features 4000 --max-side 1600
       geolocate evaluate --list
       geolocate evaluate --compare 3 4 5
       geolocate evaluate -c city --queries city/manifest.csv --schemes dynamic,fixed,single
@@ -221,6 +226,8 @@ def evaluate(
             pool=PoolParams(unknown_below=min_confidence),
             memory_budget=memory_budget_mb << 20,
             search=search_options(settings, placement, scheduler, leaves, budget, st),
+            max_features=max_features,
+            max_side=max_side,
         ),
     )
     options.validate()  # bad options before the question of which collection

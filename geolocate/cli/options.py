@@ -172,3 +172,25 @@ def search_options(
         settings.worker_cache_mb << 20,
         settings.dask_insecure,
     )
+
+
+QueryMaxFeatures = Annotated[
+    int | None,
+    typer.Option(
+        "--max-features",
+        help="SIFT features the query photo keeps; may exceed the database's (query time "
+        "only, no memory). Default: the collection's query setting, else its database's.",
+        min=1,
+        show_default=False,
+    ),
+]
+QueryMaxSide = Annotated[
+    int | None,
+    typer.Option(
+        "--max-side",
+        help="Downscale the query photo to this long side (px) before SIFT; may exceed the "
+        "database's. Default: the collection's query setting, else its database's.",
+        min=64,
+        show_default=False,
+    ),
+]

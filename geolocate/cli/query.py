@@ -22,6 +22,8 @@ from geolocate.cli.options import (
     MinConfidence,
     Placement,
     Preselect,
+    QueryMaxFeatures,
+    QueryMaxSide,
     Quiet,
     Scheduler,
     SearchPlacement,
@@ -81,6 +83,8 @@ def query(
     preselect: Preselect = MatchParams.preselect,
     max_dist: MaxDist = DEFAULT_MAX_DIST_SQ,
     min_confidence: MinConfidence = PoolParams.unknown_below,
+    max_features: QueryMaxFeatures = None,
+    max_side: QueryMaxSide = None,
     batch: Annotated[
         Path | None,
         typer.Option("--batch", help="A folder of photos or a file listing one path a line."),
@@ -127,6 +131,7 @@ def query(
       geolocate query --batch photos/ -c lund --json > answers.jsonl
       geolocate query photo.jpg -c city --preselect 0 --explain   # every cell, no coarse index
       geolocate query photo.jpg -c lund --placement dkdt --budget 128 --scheduler cluster
+      geolocate query photo.jpg -c lund --max-features 4000 --max-side 1600   # query pays
 
     --placement ikdt|dkdt searches a partition set (the whole collection split over M
     indexes, see `index build --placement`) instead of the cells, with the prior applied
@@ -147,6 +152,8 @@ def query(
         pool=PoolParams(unknown_below=min_confidence),
         memory_budget=memory_budget_mb << 20,
         search=search_options(settings, placement, scheduler, leaves, budget, st),
+        max_features=max_features,
+        max_side=max_side,
     )
     # A bad prior is bad arguments: refused before the catalogue is opened or any photo.
     fixed_prior = _prior(prior, prior_bbox, prior_geojson)

@@ -103,6 +103,11 @@ def run_evaluation(
         # changed setting must not reuse a stored run.
         "match": {**asdict(options.query.match), "upright": _upright(options, col)},
         "pool": asdict(options.query.pool),
+        # What the queries extracted (their own settings, else the collection's).
+        "query_features": {
+            "max_features": options.query.max_features or col.query_max_features,
+            "max_side": options.query.max_side or col.query_max_side,
+        },
         "skipped": [str(s) for s in skipped],
         "calibration": None if calibration is None else calibration["version"],
         **(extra_params or {}),

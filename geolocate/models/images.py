@@ -29,7 +29,10 @@ class Collection(Base):
     """A region of interest: its images share one metric SRID for planar geometry."""
 
     __tablename__ = "collections"
-    __table_args__ = (UniqueConstraint("id", "srid"),)  # target of images' foreign key
+    __table_args__ = (
+        UniqueConstraint("id", "srid"),  # target of images' foreign key
+        CheckConstraint("upright_source IN ('default', 'user', 'data')", name="upright_source"),
+    )
 
     id: Mapped[int] = mapped_column(Identity(), primary_key=True)
     name: Mapped[str] = mapped_column(Text, unique=True)
@@ -42,6 +45,21 @@ class Collection(Base):
         server_default=text("true"),
         comment="photos are upright: the rotation filter is absolute (false: relative to "
         "each image pair's dominant rotation)",
+    )
+    query_params: Mapped[dict[str, Any] | None] = mapped_column(
+        JSONB,
+        comment="SIFT settings queries extract with (max_side, max_features); null: "
+        "those of feature_params",
+    )
+    upright_source: Mapped[str] = mapped_column(
+        Text,
+        server_default=text("'default'"),
+        comment="who set upright: default, user, or data (index build's check)",
+    )
+    upright_evidence: Mapped[dict[str, Any] | None] = mapped_column(
+        JSONB,
+        comment="what the data showed: verified database pairs sampled, share rotated "
+        "beyond the rotation filter",
     )
     created_at: Mapped[datetime] = mapped_column(server_default=func.now())
 

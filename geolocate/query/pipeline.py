@@ -24,12 +24,12 @@ from sqlalchemy import Connection
 from geolocate.catalogue import calibrations, cellsets, collections, geometry, images
 from geolocate.catalogue.images import Place
 from geolocate.errors import InvalidOption, NotReady, RejectedItem
-from geolocate.features.image import load_gray
-from geolocate.features.sift import extract
 from geolocate.index import coarse
 from geolocate.parallel import workers_or_all
 from geolocate.query import calibrated
 from geolocate.query import notes as prior_notes
+from geolocate.query.extract import check as check_extraction
+from geolocate.query.extract import query_features
 from geolocate.query.match import CellVotes, ImageMatch, verify
 from geolocate.query.pool import estimate, pool, rank
 from geolocate.query.preselect import coarse_features, image_cells, preselect
@@ -72,8 +72,10 @@ class Localizer:
             match = dataclasses.replace(options.match, upright=self.collection.upright)
             options = dataclasses.replace(options, match=match)
         self.options = options
-        self.max_side = self.collection.max_side
-        self.max_features = self.collection.max_features
+        self.max_side = self.collection.max_side  # the frame of every stored keypoint
+        check_extraction(options.max_features, options.max_side)
+        self.query_side = options.max_side or self.collection.query_max_side
+        self.query_max_features = options.max_features or self.collection.query_max_features
         if options.verify not in VERIFY:
             raise InvalidOption("verify", options.verify, f"must be one of {', '.join(VERIFY)}")
         self._stack = ExitStack()
@@ -95,7 +97,7 @@ class Localizer:
     ) -> QueryResult:
         """Where ``photo`` was taken; database images in ``exclude`` are never candidates."""
         t = time.perf_counter()
-        query = extract(load_gray(photo, self.max_side).gray, self.max_features)
+        query = query_features(photo, self.query_side, self.query_max_features, self.max_side)
         if len(query) == 0:
             raise RejectedItem("no-features", f"{photo}: SIFT finds no features in it")
         return self.localize_features(

@@ -33,6 +33,10 @@ class QueryOptions:
     # false: today's curve (the calibration itself, which records the answers' features).
     calibrated: bool = True
     threads: int = 0  # for kNN and RANSAC within one query (0: all cores)
+    # SIFT settings of the query photo; None: the collection's query defaults (`collections
+    # set --query-max-features/--query-max-side`), else its database's feature_params.
+    max_features: int | None = None
+    max_side: int | None = None
     search: SearchOptions = field(default_factory=SearchOptions)  # placement and engine
 
 
