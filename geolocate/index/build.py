@@ -193,6 +193,10 @@ def build_indexes(
 
         for built in coarse.ensure(ws, workers, progress):
             note(progress, f"coarse index: cell {built.cell_id} {built.status}")
+        if any(r.status == "built" for r in results):
+            from geolocate.index import upright  # it imports the query's matching
+
+            upright.settle(ws, progress)  # the photos' rotation, from verified cell mates
     return results
 
 

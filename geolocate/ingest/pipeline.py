@@ -99,8 +99,19 @@ def _settle_upright(ws: Workspace, options: IngestOptions, summary: IngestSummar
     """Apply ``options.upright`` to the collection; the summary records its setting."""
     with ws.engine.begin() as conn:
         col = collections.find(conn, ws.collection)
-        if col is not None and options.upright is not None and options.upright != col.upright:
-            col = collections.set_upright(conn, col, options.upright)
+        given = options.upright
+        # Given at all, it is the user's choice (kept when the data's check disagrees),
+        # even where it equals the default.
+        if (
+            col is not None
+            and given is not None
+            and (given, "user")
+            != (
+                col.upright,
+                col.upright_source,
+            )
+        ):
+            col = collections.set_upright(conn, col, given)
     summary.upright = None if col is None else col.upright
     return summary
 
