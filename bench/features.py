@@ -29,6 +29,7 @@ from pathlib import Path
 from geolocate.catalogue import collections
 from geolocate.cells import DynamicOptions, build_dynamic
 from geolocate.config import Settings
+from geolocate.embedded import EmbeddedCluster
 from geolocate.evaluate.intervals import wilson
 from geolocate.evaluate.metrics import metres
 from geolocate.index.build import IndexOptions, build_indexes
@@ -97,32 +98,35 @@ def prepare(settings: Settings, set_name: str, db: tuple[int, int]) -> tuple[Wor
     }
 
 
-def ask(ws: Workspace, cases: list[Query], n: int, side: int) -> dict:
-    options = QueryOptions(max_features=n, max_side=side, threads=2)
-    at1 = at5 = known = known_right = 0
-    seconds = []
-    with Localizer(ws, options) as localizer:
-        localizer.localize(cases[0].photo)  # warm: every index it meets is loaded
+def ask(ws: Workspace, cases: list[Query], arms: list[tuple[int, int]]) -> list[dict]:
+    """Every query under every arm, in turn per query (so load drifts hit all alike)."""
+    localizers = [Localizer(ws, QueryOptions(max_features=n, max_side=s, threads=2))
+                  for n, s in arms]  # fmt: skip
+    got = [{"n": len(cases), "at1": 0, "at5": 0, "known": 0, "known_right": 0, "s": []}
+           for _ in arms]  # fmt: skip
+    try:
+        for loc in localizers:
+            loc.localize(cases[0].photo)  # warm: every index it meets is loaded
         for q in cases:
-            t = time.perf_counter()
-            result = localizer.localize(q.photo)
-            seconds.append(time.perf_counter() - t)
-            near = [metres(r.place.lat, r.place.lon, q.lat, q.lon) <= WITHIN_M
-                    for r in result.ranked[:5]]  # fmt: skip
-            at1 += bool(near[:1] and near[0])
-            at5 += any(near)
-            est = result.estimate
-            if est.known and est.lat is not None and est.lon is not None:
-                known += 1
-                known_right += metres(est.lat, est.lon, q.lat, q.lon) <= WITHIN_M
-    return {
-        "n": len(cases),
-        "at1": at1,
-        "at5": at5,
-        "known": known,
-        "known_right": known_right,
-        "p50_s": statistics.median(seconds),
-    }
+            for loc, g in zip(localizers, got, strict=True):
+                t = time.perf_counter()
+                result = loc.localize(q.photo)
+                g["s"].append(time.perf_counter() - t)
+                near = [metres(r.place.lat, r.place.lon, q.lat, q.lon) <= WITHIN_M
+                        for r in result.ranked[:5]]  # fmt: skip
+                g["at1"] += bool(near[:1] and near[0])
+                g["at5"] += any(near)
+                est = result.estimate
+                if est.known and est.lat is not None and est.lon is not None:
+                    g["known"] += 1
+                    g["known_right"] += metres(est.lat, est.lon, q.lat, q.lon) <= WITHIN_M
+    finally:
+        for loc in localizers:
+            loc.close()
+    for g in got:  # each query's time against the first arm's, then the median
+        g["p50_s"] = statistics.median(g["s"])
+        g["ratio"] = statistics.median(a / b for a, b in zip(g["s"], got[0]["s"], strict=True))
+    return got
 
 
 def share(k: int, n: int) -> str:
@@ -145,36 +149,44 @@ def main() -> None:
     q_sides = [int(v) for v in args.query_sides.split(",")]
     lines = [
         "| set | database | query | recall @1 | recall @5 | known precision | p50 query s "
-        "| time vs baseline | B/feature (db MB) |",
+        "| time vs first arm | B/feature (db MB) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for set_name in args.sets.split(","):
+    try:
+        run(settings, args.sets.split(","), pairs(args.db), q_features, q_sides, lines)
+    finally:  # the embedded server this run started in its fresh folder
+        EmbeddedCluster(data_dir).stop()
+    print("\n".join(lines))
+
+
+def run(
+    settings: Settings,
+    sets: list[str],
+    dbs: list[tuple[int, int]],
+    q_features: list[int],
+    q_sides: list[int],
+    lines: list[str],
+) -> None:
+    for set_name in sets:
         cases = queries(DATA / set_name)
         long_side = _long_side(cases[0].photo)
-        base_time = None
-        for db in pairs(args.db):
-            if db[1] > long_side and db[1] != min(s for _, s in pairs(args.db)):
+        for db in dbs:
+            if db[1] > long_side:
                 say(f"{set_name}: database side {db[1]} exceeds the photos' {long_side}")
             say(f"{set_name}: database {db[0]} @ {db[1]}: ingest, cells, indexes")
             ws, cost = prepare(settings, set_name, db)
-            for side in q_sides:
-                if side > long_side and side != min(q_sides):
-                    continue  # the photos are smaller: the same features as the smaller side
-                for n in q_features:
-                    say(f"  query {n} @ {side}")
-                    got = ask(ws, cases, n, side)
-                    base_time = base_time or got["p50_s"]  # the first arm: the defaults
-                    precision = (
-                        f"{got['known_right']}/{got['known']}" if got["known"] else "none known"
-                    )
-                    lines.append(
-                        f"| {set_name} | {db[0]:,} @ {db[1]:,} | {n:,} @ {side:,} "
-                        f"| {share(got['at1'], got['n'])} | {share(got['at5'], got['n'])} "
-                        f"| {precision} | {got['p50_s']:.2f} | {got['p50_s'] / base_time:.1f}x "
-                        f"| {cost['b_per_feature']:.0f} ({cost['bytes'] / 2**20:.1f}) |"
-                    )
-                    say(lines[-1])
-    print("\n".join(lines))
+            arms = [(n, side) for side in q_sides for n in q_features
+                    if side <= long_side or side == min(q_sides)]  # fmt: skip
+            say(f"  query arms {arms} (a side above the photos' {long_side} px is skipped)")
+            for (n, side), got in zip(arms, ask(ws, cases, arms), strict=True):
+                precision = f"{got['known_right']}/{got['known']}" if got["known"] else "none"
+                lines.append(
+                    f"| {set_name} | {db[0]:,} @ {db[1]:,} | {n:,} @ {side:,} "
+                    f"| {share(got['at1'], got['n'])} | {share(got['at5'], got['n'])} "
+                    f"| {precision} | {got['p50_s']:.2f} | {got['ratio']:.2f}x "
+                    f"| {cost['b_per_feature']:.0f} ({cost['bytes'] / 2**20:.1f}) |"
+                )
+                say(lines[-1])
 
 
 def _long_side(photo: Path) -> int:

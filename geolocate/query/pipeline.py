@@ -76,6 +76,19 @@ class Localizer:
         check_extraction(options.max_features, options.max_side)
         self.query_side = options.max_side or self.collection.query_max_side
         self.query_max_features = options.max_features or self.collection.query_max_features
+        asymmetric = (self.query_max_features, self.query_side) != (
+            self.collection.max_features,
+            self.max_side,
+        )
+        if asymmetric and self.calibration is not None and options.calibrated:
+            # The calibration queried stored database features: more query features mean
+            # more inliers for right and wrong answers alike, which it never saw.
+            self.setup_notes.append(
+                f"the calibration of {ws.collection!r} was learned from queries of "
+                f"{self.collection.max_features:,} features at {self.max_side:,} px; these "
+                f"take {self.query_max_features:,} at {self.query_side:,} px, so its "
+                "confidence may read high or low (bench/features.py measures the answers)"
+            )
         if options.verify not in VERIFY:
             raise InvalidOption("verify", options.verify, f"must be one of {', '.join(VERIFY)}")
         self._stack = ExitStack()
