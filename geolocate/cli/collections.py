@@ -183,13 +183,14 @@ def delete(
 
 
 def _upright_note(c: dict[str, Any]) -> str:
-    """What the data showed about rotation, when it was looked at."""
+    """Why a collection is not upright, or that the data disagrees with a user's choice
+    (``--json`` has the evidence always)."""
     seen = c["upright_evidence"]
-    if not seen:
+    if not seen or (c["upright"] and not seen.get("disagrees")):
         return ""
     share = f"{seen['rotated_share']:.0%} of {plural(seen['pairs'], 'verified pair')} rotated"
-    if c["upright_source"] == "user" and seen.get("disagrees"):
-        return f" (set by the user; the data disagrees: {share})"
+    if c["upright_source"] == "user":
+        return f" (set by the user; the data disagrees: {share})" if seen.get("disagrees") else ""
     return f" ({share})"
 
 
