@@ -28,6 +28,7 @@ from geolocate.cli.options import (
     QueryMaxFeatures,
     QueryMaxSide,
     Quiet,
+    RotatedRetry,
     Scheduler,
     SearchPlacement,
     Verbose,
@@ -117,6 +118,7 @@ def evaluate(
     min_confidence: MinConfidence = PoolParams.unknown_below,
     max_features: QueryMaxFeatures = None,
     max_side: QueryMaxSide = None,
+    rotated_retry: RotatedRetry = False,
     memory_budget_mb: MemoryBudget = DEFAULT_MEMORY_BUDGET >> 20,
     workers: Annotated[
         int,
@@ -228,6 +230,7 @@ def evaluate(
             search=search_options(settings, placement, scheduler, leaves, budget, st),
             max_features=max_features,
             max_side=max_side,
+            rotated_retry=rotated_retry,
         ),
     )
     options.validate()  # bad options before the question of which collection

@@ -194,3 +194,12 @@ QueryMaxSide = Annotated[
         show_default=False,
     ),
 ]
+RotatedRetry = Annotated[
+    bool,
+    typer.Option(
+        "--rotated-retry",
+        help="On an upright collection, search a query that finds nothing known once more "
+        "with the rotation filter relative to each pair (a photo turned without EXIF "
+        "orientation); keeps that answer when it is known.",
+    ),
+]

@@ -25,6 +25,7 @@ from geolocate.cli.options import (
     QueryMaxFeatures,
     QueryMaxSide,
     Quiet,
+    RotatedRetry,
     Scheduler,
     SearchPlacement,
     Verbose,
@@ -85,6 +86,7 @@ def query(
     min_confidence: MinConfidence = PoolParams.unknown_below,
     max_features: QueryMaxFeatures = None,
     max_side: QueryMaxSide = None,
+    rotated_retry: RotatedRetry = False,
     batch: Annotated[
         Path | None,
         typer.Option("--batch", help="A folder of photos or a file listing one path a line."),
@@ -154,6 +156,7 @@ def query(
         search=search_options(settings, placement, scheduler, leaves, budget, st),
         max_features=max_features,
         max_side=max_side,
+        rotated_retry=rotated_retry,
     )
     # A bad prior is bad arguments: refused before the catalogue is opened or any photo.
     fixed_prior = _prior(prior, prior_bbox, prior_geojson)

@@ -10,6 +10,7 @@ first, through the same searcher, and only the cells holding its best images are
 (:mod:`geolocate.query.preselect`).
 """
 
+import copy
 import dataclasses
 import time
 from collections.abc import Callable
@@ -38,7 +39,7 @@ from geolocate.query.result import DEFAULT_MEMORY_BUDGET as DEFAULT_MEMORY_BUDGE
 from geolocate.query.result import VERIFY
 from geolocate.query.result import QueryOptions as QueryOptions
 from geolocate.query.result import QueryResult as QueryResult
-from geolocate.query.searchers import open_searcher
+from geolocate.query.searchers import Searcher, open_searcher
 from geolocate.query.verify import StopRule, pool_candidates, verify_pooled
 from geolocate.workspace import Workspace
 
@@ -126,7 +127,38 @@ class Localizer:
         timings: dict[str, float] | None = None,
     ) -> QueryResult:
         """Localize features already extracted (FEATURE_DTYPE, the collection's settings):
-        a database image's stored ones, for the calibration."""
+        a database image's stored ones, for the calibration.
+
+        With ``rotated_retry``, an upright collection's query that finds nothing known is
+        searched once more with the rotation filter relative to each pair (a phone held
+        sideways without an EXIF orientation), and that answer kept when it is known."""
+        first = self._localize_once(query, photo, self.searcher, prior, exclude, timings)
+        if not (self.options.rotated_retry and self.options.match.upright) or (
+            first.estimate.known
+        ):
+            return first
+        relaxed = copy.copy(self.searcher)  # the same cache or executor, another filter
+        relaxed.params = dataclasses.replace(self.options.match, upright=False)
+        second = self._localize_once(query, photo, relaxed, prior, exclude, timings)
+        second.timings["first_pass"] = first.timings["total"]
+        if not second.estimate.known:
+            first.timings["retry"] = second.timings["total"]
+            return first
+        second.notes.append(
+            "found with the rotation filter relative to each image pair (the photo is "
+            "probably turned against the collection's upright photos)"
+        )
+        return second
+
+    def _localize_once(
+        self,
+        query: np.ndarray,
+        photo: str,
+        searcher: Searcher,
+        prior: Prior | None,
+        exclude: frozenset[int],
+        timings: dict[str, float] | None,
+    ) -> QueryResult:
         timings = dict(timings or {})
         notes: list[str] = []
         t = time.perf_counter()
@@ -148,7 +180,7 @@ class Localizer:
         t = time.perf_counter()
         coarse_traffic = None
         if self.coarse_cell is not None and len(cells) >= coarse.MIN_CELLS:
-            found, coarse_traffic = self.searcher.votes(
+            found, coarse_traffic = searcher.votes(
                 coarse_features(query), [self.coarse_cell], notes, self._map, exclude
             )
             cells = preselect(
@@ -156,7 +188,7 @@ class Localizer:
             )
             timings["coarse"] = time.perf_counter() - t
             t = time.perf_counter()
-        searched, traffic = self.searcher.votes(query, cells, notes, self._map, exclude)
+        searched, traffic = searcher.votes(query, cells, notes, self._map, exclude)
         timings["load"] = traffic.load_s  # the cells' (the coarse index's is in "coarse")
         timings["match"] = time.perf_counter() - t - traffic.load_s
         if coarse_traffic is not None:

@@ -37,6 +37,9 @@ class QueryOptions:
     # set --query-max-features/--query-max-side`), else its database's feature_params.
     max_features: int | None = None
     max_side: int | None = None
+    # An upright collection's query that finds nothing known: once more with the rotation
+    # filter relative to each pair (a photo turned without an EXIF orientation).
+    rotated_retry: bool = False
     search: SearchOptions = field(default_factory=SearchOptions)  # placement and engine
 
 

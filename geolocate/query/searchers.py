@@ -79,6 +79,8 @@ class Traffic:
 
 
 class Searcher(Protocol):
+    params: MatchParams  # the filters every search applies
+
     def votes(
         self,
         query: np.ndarray,
