@@ -108,6 +108,7 @@ def run_evaluation(
             "max_features": options.query.max_features or col.query_max_features,
             "max_side": options.query.max_side or col.query_max_side,
         },
+        "rotated_retry": options.query.rotated_retry,
         "skipped": [str(s) for s in skipped],
         "calibration": None if calibration is None else calibration["version"],
         **(extra_params or {}),
