@@ -6,7 +6,7 @@ import typer
 from rich.console import Console
 
 from geolocate import jsonio
-from geolocate.catalogue import collections
+from geolocate.catalogue import collection_settings, collections
 from geolocate.cli.context import settings_of
 from geolocate.cli.group import Group
 from geolocate.cli.options import AsJson
@@ -120,9 +120,9 @@ def set_(
     with engine.begin() as conn:
         col = collections.require(conn, name)
         if upright is not None:
-            col = collections.set_upright(conn, col, upright)
+            col = collection_settings.set_upright(conn, col, upright)
         if query:
-            col = collections.set_query_params(conn, col, query)
+            col = collection_settings.set_query_params(conn, col, query)
     said: list[str] = []
     if upright is not None:
         said.append(f"upright {'true' if col.upright else 'false'}")

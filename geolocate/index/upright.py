@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geolocate.catalogue import cellsets, collections
+from geolocate.catalogue import cellsets, collection_settings, collections
 from geolocate.catalogue.sql import rows
 from geolocate.features.store import open_shard
 from geolocate.index.rows import ROW_DTYPE
@@ -58,10 +58,10 @@ def settle(ws: Workspace, progress: Progress = silent, seed: int = 0) -> Evidenc
     user = col.upright_source == "user"
     evidence = Evidence(**{**asdict(found), "disagrees": disagrees and user})
     with ws.engine.begin() as conn:
-        collections.record_upright_evidence(conn, col, asdict(evidence))
+        collection_settings.record_upright_evidence(conn, col, asdict(evidence))
         if disagrees and not user:
             assert found.upright is not None
-            collections.set_upright(conn, col, found.upright, source="data")
+            collection_settings.set_upright(conn, col, found.upright, source="data")
     share = f"{found.rotated} of {found.pairs} verified photo pairs"
     if disagrees and user:
         note(

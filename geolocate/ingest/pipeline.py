@@ -18,7 +18,7 @@ from typing import TypeVar
 from sqlalchemy import Engine
 
 from geolocate import datadir
-from geolocate.catalogue import collections
+from geolocate.catalogue import collection_settings, collections
 from geolocate.catalogue.collections import Collection
 from geolocate.errors import RejectedItem
 from geolocate.ingest import batches, bulk, catalogue
@@ -111,7 +111,7 @@ def _settle_upright(ws: Workspace, options: IngestOptions, summary: IngestSummar
                 col.upright_source,
             )
         ):
-            col = collections.set_upright(conn, col, given)
+            col = collection_settings.set_upright(conn, col, given)
     summary.upright = None if col is None else col.upright
     return summary
 
