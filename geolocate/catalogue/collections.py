@@ -20,7 +20,7 @@ from geolocate.errors import (
     NotReady,
 )
 
-_COLUMNS = "id, name, srid, feature_params, upright"
+_COLUMNS = "id, name, srid, feature_params, upright, query_params, upright_source, upright_evidence"
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,11 @@ class Collection:
     # Photos upright: the rotation filter is absolute; false: relative to each image pair's
     # dominant rotation (nadir drone photos, phones held any way). A query-time setting.
     upright: bool = True
+    # The SIFT settings queries extract with, where they differ from the database's: a
+    # query may take more features from a larger image (its time only, no memory).
+    query_params: dict[str, Any] | None = None
+    upright_source: str = "default"  # who set upright: default, user, or data
+    upright_evidence: dict[str, Any] | None = None  # what index build's check measured
 
     @property
     def max_side(self) -> int:
@@ -40,6 +45,16 @@ class Collection:
     @property
     def max_features(self) -> int:
         return int(self.require_features()["max_features"])
+
+    @property
+    def query_max_side(self) -> int:
+        """The long side queries are downscaled to (the database's unless set)."""
+        return int((self.query_params or {}).get("max_side") or self.max_side)
+
+    @property
+    def query_max_features(self) -> int:
+        """SIFT features a query keeps (the database's unless set)."""
+        return int((self.query_params or {}).get("max_features") or self.max_features)
 
     def require_features(self) -> dict[str, Any]:
         """The SIFT settings its features were made with; NotReady when it has none yet."""
@@ -54,7 +69,16 @@ class Collection:
 
 def _of(row: Any) -> Collection:
     params = dict(row.feature_params) if row.feature_params else None
-    return Collection(int(row.id), str(row.name), int(row.srid), params, bool(row.upright))
+    return Collection(
+        int(row.id),
+        str(row.name),
+        int(row.srid),
+        params,
+        bool(row.upright),
+        dict(row.query_params) if row.query_params else None,
+        str(row.upright_source),
+        dict(row.upright_evidence) if row.upright_evidence else None,
+    )
 
 
 def find(conn: DB, name: str) -> Collection | None:
@@ -215,17 +239,6 @@ def claim_feature_params(conn: DB, collection: Collection, params: dict[str, int
     return replace(collection, feature_params=dict(stored))
 
 
-def set_upright(conn: DB, collection: Collection, upright: bool) -> Collection:
-    """Set whether the collection's photos are upright (it changes queries only: no index
-    or cell depends on it)."""
-    scalar(
-        conn,
-        "UPDATE collections SET upright = %(u)s WHERE id = %(c)s RETURNING id",
-        {"c": collection.id, "u": upright},
-    )
-    return replace(collection, upright=upright)
-
-
 def default_name(conn: DB) -> str:
     """The collection a command means when none is named: the catalogue's only one.
 
@@ -261,7 +274,8 @@ def overview(conn: DB) -> list[dict[str, Any]]:
     found = rows(
         conn,
         """
-        SELECT s.name, s.srid, s.upright, s.n_images, s.n_ready, s.n_registered, s.n_failed,
+        SELECT s.name, s.srid, s.upright, c.upright_source, c.upright_evidence,
+               c.feature_params, c.query_params, s.n_images, s.n_ready, s.n_registered, s.n_failed,
                s.n_features, s.n_ingest_failures, s.created_at,
                ST_XMin(s.extent_wgs84) AS west, ST_YMin(s.extent_wgs84) AS south,
                ST_XMax(s.extent_wgs84) AS east, ST_YMax(s.extent_wgs84) AS north,
@@ -271,6 +285,7 @@ def overview(conn: DB) -> list[dict[str, Any]]:
                (SELECT count(*) FROM evaluation_runs r
                 WHERE r.collection_id = s.collection_id) AS n_runs
         FROM collection_stats s
+        JOIN collections c ON c.id = s.collection_id
         LEFT JOIN cell_sets cs ON cs.id = current_cell_set(s.collection_id)
         ORDER BY s.name
         """,

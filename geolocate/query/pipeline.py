@@ -10,6 +10,7 @@ first, through the same searcher, and only the cells holding its best images are
 (:mod:`geolocate.query.preselect`).
 """
 
+import copy
 import dataclasses
 import time
 from collections.abc import Callable
@@ -24,12 +25,12 @@ from sqlalchemy import Connection
 from geolocate.catalogue import calibrations, cellsets, collections, geometry, images
 from geolocate.catalogue.images import Place
 from geolocate.errors import InvalidOption, NotReady, RejectedItem
-from geolocate.features.image import load_gray
-from geolocate.features.sift import extract
 from geolocate.index import coarse
 from geolocate.parallel import workers_or_all
 from geolocate.query import calibrated
 from geolocate.query import notes as prior_notes
+from geolocate.query.extract import check as check_extraction
+from geolocate.query.extract import query_features
 from geolocate.query.match import CellVotes, ImageMatch, verify
 from geolocate.query.pool import estimate, pool, rank
 from geolocate.query.preselect import coarse_features, image_cells, preselect
@@ -38,7 +39,7 @@ from geolocate.query.result import DEFAULT_MEMORY_BUDGET as DEFAULT_MEMORY_BUDGE
 from geolocate.query.result import VERIFY
 from geolocate.query.result import QueryOptions as QueryOptions
 from geolocate.query.result import QueryResult as QueryResult
-from geolocate.query.searchers import LocalCells, open_searcher
+from geolocate.query.searchers import LocalCells, Searcher, open_searcher
 from geolocate.query.verify import StopRule, pool_candidates, verify_pooled
 from geolocate.workspace import Workspace
 
@@ -81,8 +82,23 @@ class Localizer:
             match = dataclasses.replace(options.match, upright=self.collection.upright)
             options = dataclasses.replace(options, match=match)
         self.options = options
-        self.max_side = self.collection.max_side
-        self.max_features = self.collection.max_features
+        self.max_side = self.collection.max_side  # the frame of every stored keypoint
+        check_extraction(options.max_features, options.max_side)
+        self.query_side = options.max_side or self.collection.query_max_side
+        self.query_max_features = options.max_features or self.collection.query_max_features
+        asymmetric = (self.query_max_features, self.query_side) != (
+            self.collection.max_features,
+            self.max_side,
+        )
+        if asymmetric and self.calibration is not None and options.calibrated:
+            # The calibration queried stored database features: more query features mean
+            # more inliers for right and wrong answers alike, which it never saw.
+            self.setup_notes.append(
+                f"the calibration of {ws.collection!r} was learned from queries of "
+                f"{self.collection.max_features:,} features at {self.max_side:,} px; these "
+                f"take {self.query_max_features:,} at {self.query_side:,} px, so its "
+                "confidence may read high or low (bench/features.py measures the answers)"
+            )
         if options.verify not in VERIFY:
             raise InvalidOption("verify", options.verify, f"must be one of {', '.join(VERIFY)}")
         self.searcher = open_searcher(
@@ -108,7 +124,7 @@ class Localizer:
         """Where ``photo`` was taken; database images in ``exclude`` are never candidates;
         ``top``: the results to rank (None: the options' own), as `query -k` asks."""
         t = time.perf_counter()
-        query = extract(load_gray(photo, self.max_side).gray, self.max_features)
+        query = query_features(photo, self.query_side, self.query_max_features, self.max_side)
         if len(query) == 0:
             raise RejectedItem("no-features", f"{photo}: SIFT finds no features in it")
         return self.localize_features(
@@ -125,8 +141,40 @@ class Localizer:
         top: int | None = None,
     ) -> QueryResult:
         """Localize features already extracted (FEATURE_DTYPE, the collection's settings):
-        a database image's stored ones, for the calibration."""
+        a database image's stored ones, for the calibration.
+
+        With ``rotated_retry``, an upright collection's query that finds nothing known is
+        searched once more with the rotation filter relative to each pair (a phone held
+        sideways without an EXIF orientation), and that answer kept when it is known."""
         top = self.options.top if top is None else top
+        first = self._localize_once(query, photo, self.searcher, prior, exclude, timings, top)
+        if not (self.options.rotated_retry and self.options.match.upright) or (
+            first.estimate.known
+        ):
+            return first
+        relaxed = copy.copy(self.searcher)  # the same cache or executor, another filter
+        relaxed.params = dataclasses.replace(self.options.match, upright=False)
+        second = self._localize_once(query, photo, relaxed, prior, exclude, timings, top)
+        second.timings["first_pass"] = first.timings["total"]
+        if not second.estimate.known:
+            first.timings["retry"] = second.timings["total"]
+            return first
+        second.notes.append(
+            "found with the rotation filter relative to each image pair (the photo is "
+            "probably turned against the collection's upright photos)"
+        )
+        return second
+
+    def _localize_once(
+        self,
+        query: np.ndarray,
+        photo: str,
+        searcher: Searcher,
+        prior: Prior | None,
+        exclude: frozenset[int],
+        timings: dict[str, float] | None,
+        top: int,
+    ) -> QueryResult:
         timings = dict(timings or {})
         notes: list[str] = []
         t = time.perf_counter()
@@ -148,7 +196,7 @@ class Localizer:
         t = time.perf_counter()
         coarse_traffic = None
         if self.coarse_cell is not None and len(cells) >= coarse.MIN_CELLS:
-            found, coarse_traffic = self.searcher.votes(
+            found, coarse_traffic = searcher.votes(
                 coarse_features(query), [self.coarse_cell], notes, self._map, exclude
             )
             cells = preselect(
@@ -156,7 +204,7 @@ class Localizer:
             )
             timings["coarse"] = time.perf_counter() - t
             t = time.perf_counter()
-        searched, traffic = self.searcher.votes(query, cells, notes, self._map, exclude)
+        searched, traffic = searcher.votes(query, cells, notes, self._map, exclude)
         timings["load"] = traffic.load_s  # the cells' (the coarse index's is in "coarse")
         timings["match"] = time.perf_counter() - t - traffic.load_s
         if coarse_traffic is not None:
