@@ -38,8 +38,14 @@ def test_downgrade_that_drops_rows_is_refused_unless_yes(
     assert schema.state(engine).at_head  # nothing happened
     assert counts(engine) == before
 
-    # The example of its own --help: one step down.
+    # The example of its own --help: one step down. Since 0016 that step drops what
+    # `index build` learned about upright (real data of a kept row): refused, then --yes.
     step = cli(db_url, tmp_path, "db", "downgrade", "-1")
+    assert step.exit_code == 1, step.output
+    assert "columns query_params, upright_evidence, upright_source of 1 row of collections" in (
+        " ".join(step.output.split())
+    )
+    step = cli(db_url, tmp_path, "db", "downgrade", "-1", "--yes")
     assert step.exit_code == 0, step.output
     assert not schema.state(engine).at_head
     # Down to 0004 drops the evaluation tables, which are empty: no --yes needed.
