@@ -15,6 +15,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+import snapshots
 from pgtools import admin, create_database, database_url, drop_database, short_tmpdir
 from sqlalchemy import Engine
 from sqlalchemy.engine import URL
@@ -83,6 +84,10 @@ def pytest_terminal_summary(terminalreporter, config: pytest.Config) -> None:  #
     terminalreporter.write_sep("=", f"most CPU per test (total {sum(_cpu_used.values()):.1f} s)")
     for nodeid, seconds in ranked[: n or None]:
         terminalreporter.write_line(f"{seconds:8.2f}s cpu  {nodeid}")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    snapshots.remove_all()
 
 
 def pytest_configure(config: pytest.Config) -> None:

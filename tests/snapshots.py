@@ -9,7 +9,6 @@ under the name its fixtures gave it, and a copy of the folder — copied, not ha
 because tests damage shards and index files in place to check they are caught.
 """
 
-import atexit
 import shutil
 import uuid
 from collections.abc import Callable, Hashable
@@ -67,7 +66,6 @@ def cloned(key: Hashable, engine: Engine, url: URL, data: Path, build: Callable[
         build()
         template = "w_" + uuid.uuid4().hex[:12]
         folder = short_tmpdir("glw-")
-        atexit.register(shutil.rmtree, folder, True)
         with _admin(url) as conn:
             _release(engine, url, conn)
             conn.execute(f'CREATE DATABASE "{template}" TEMPLATE "{url.database}"')
@@ -83,3 +81,11 @@ def cloned(key: Hashable, engine: Engine, url: URL, data: Path, build: Callable[
 
 def has(key: Hashable, url: URL) -> bool:
     return (_server(url), key) in _taken
+
+
+def remove_all() -> None:
+    """Remove this process's snapshot folders (conftest's pytest_unconfigure: xdist workers
+    end without running atexit handlers). Their template databases go with the server."""
+    for snap in _taken.values():
+        shutil.rmtree(snap.data, ignore_errors=True)
+    _taken.clear()
