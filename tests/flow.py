@@ -2,20 +2,23 @@
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
 import snapshots
 from photos import shared_data
-from sqlalchemy import Engine
+from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
 from typer.testing import CliRunner
 
+from geolocate.catalogue.locks import Lock
 from geolocate.cli import app
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.workspace import Workspace
 
 runner = CliRunner()
+GEOLOCATE = str(Path(sys.executable).with_name("geolocate"))
 
 
 def cli(url: URL, data: Path, *args: str):  # type: ignore[no-untyped-def]
@@ -72,8 +75,30 @@ def prepared(engine: Engine, db_url: URL, data: Path, set_name: str, n_max: int)
     snapshots.cloned((set_name, "db", n_max), engine, db_url, data, build)
 
 
-def wait_for(condition, timeout: float = 60.0) -> None:  # type: ignore[no-untyped-def]
+def wait_for(condition, what: str = "", timeout: float = 60.0) -> None:  # type: ignore[no-untyped-def]
     deadline = time.monotonic() + timeout
     while not condition():
-        assert time.monotonic() < deadline, "the job never got there"
+        assert time.monotonic() < deadline, (
+            f"never saw {what}" if what else "the job never got there"
+        )
         time.sleep(0.02)
+
+
+def command(db_url: URL, data: Path, *args: str) -> list[str]:
+    """The argv of the installed `geolocate` on this catalogue and data folder (a subprocess)."""
+    return [GEOLOCATE, "--database-url", db_url.render_as_string(hide_password=False),
+            "--data-dir", str(data), *args]  # fmt: skip
+
+
+def advisory_locks(engine: Engine, kind: Lock, key: int, granted: bool) -> int:
+    """Sessions holding (``granted``) or waiting for the advisory lock ``kind`` on ``key``."""
+    with engine.connect() as conn:
+        return int(
+            conn.execute(
+                text(
+                    "SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' "
+                    "AND classid = :k AND objid = :c AND granted = :g"
+                ),
+                {"k": int(kind), "c": key, "g": granted},
+            ).scalar_one()
+        )

@@ -8,12 +8,10 @@ processes on a real catalogue.
 """
 
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
-from flow import cli
+from flow import advisory_locks, cli, command, wait_for
 from photos import shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
@@ -23,7 +21,6 @@ from geolocate.catalogue.locks import Lock
 from geolocate.ingest.pipeline import IngestOptions, ingest
 from geolocate.workspace import Workspace
 
-GEOLOCATE = str(Path(sys.executable).with_name("geolocate"))
 World = tuple[URL, Path, Path]  # catalogue, data folder, query photo
 
 
@@ -49,29 +46,12 @@ def lund(engine: Engine, db_url: URL, tmp_path: Path, lund_set: Path) -> World:
 
 def geolocate(world: World, *args: str) -> list[str]:
     db_url, data, _ = world
-    return [GEOLOCATE, "--database-url", db_url.render_as_string(hide_password=False),
-            "--data-dir", str(data), *args]  # fmt: skip
+    return command(db_url, data, *args)
 
 
 def use_locks(engine: Engine, collection_id: int, granted: bool) -> int:
     """Sessions holding (or waiting for) the collection's use lock."""
-    with engine.connect() as conn:
-        return int(
-            conn.execute(
-                text(
-                    "SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' "
-                    "AND classid = :k AND objid = :c AND granted = :g"
-                ),
-                {"k": int(Lock.USE), "c": collection_id, "g": granted},
-            ).scalar_one()
-        )
-
-
-def wait_for(condition, what: str, timeout: float = 120.0) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"never saw {what}"
-        time.sleep(0.05)
+    return advisory_locks(engine, Lock.USE, collection_id, granted)
 
 
 def test_delete_refuses_while_a_batch_query_runs(
@@ -88,7 +68,9 @@ def test_delete_refuses_while_a_batch_query_runs(
         text=True,
     )
     try:
-        wait_for(lambda: use_locks(engine, col.id, granted=True) > 0, "the query's use lock")
+        wait_for(
+            lambda: use_locks(engine, col.id, granted=True) > 0, "the query's use lock", timeout=120
+        )
         refused = subprocess.run(
             geolocate(lund, "collections", "delete", "lund", "--yes"),
             capture_output=True,
@@ -132,7 +114,9 @@ def test_a_query_whose_collection_is_being_deleted_ends_with_one_line(
         text=True,
     )
     try:
-        wait_for(lambda: use_locks(engine, col.id, granted=False) > 0, "the query waiting")
+        wait_for(
+            lambda: use_locks(engine, col.id, granted=False) > 0, "the query waiting", timeout=120
+        )
         with engine.begin() as conn:
             collections.delete(conn, col)
         deleter.execute(

@@ -7,11 +7,10 @@ alone without waiting. Real `geolocate` processes on real photos.
 """
 
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
+from flow import advisory_locks, command, wait_for
 from photos import shared_data
 from sqlalchemy import Engine, text
 from sqlalchemy.engine import URL
@@ -19,7 +18,6 @@ from sqlalchemy.engine import URL
 from geolocate import schema
 from geolocate.catalogue.locks import Lock
 
-GEOLOCATE = str(Path(sys.executable).with_name("geolocate"))
 ALL_ONE_BY_ONE = ("--role", "all", "--workers", "1")  # 29 photos: long enough to catch
 
 
@@ -29,29 +27,12 @@ def lund_manifest() -> Path:
     return shared_data() / "lund" / "manifest.csv"
 
 
-def geolocate(db_url: URL, data: Path, *args: str) -> list[str]:
-    return [GEOLOCATE, "--database-url", db_url.render_as_string(hide_password=False),
-            "--data-dir", str(data), *args]  # fmt: skip
+geolocate = command
 
 
 def write_locks(engine: Engine, granted: bool) -> int:
-    with engine.connect() as conn:
-        return int(
-            conn.execute(
-                text(
-                    "SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' "
-                    "AND classid = :k AND objid = 0 AND granted = :g"
-                ),
-                {"k": int(Lock.WRITE), "g": granted},
-            ).scalar_one()
-        )
-
-
-def wait_for(condition, what: str, timeout: float = 120.0) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"never saw {what}"
-        time.sleep(0.05)
+    """Sessions holding (or waiting for) the catalogue-wide lock every writer shares."""
+    return advisory_locks(engine, Lock.WRITE, 0, granted)
 
 
 def test_downgrade_is_refused_while_an_ingest_runs(
@@ -64,7 +45,9 @@ def test_downgrade_is_refused_while_an_ingest_runs(
         text=True,
     )
     try:
-        wait_for(lambda: write_locks(engine, granted=True) > 0, "the ingest's write lock")
+        wait_for(
+            lambda: write_locks(engine, granted=True) > 0, "the ingest's write lock", timeout=120
+        )
         refused = subprocess.run(
             geolocate(db_url, tmp_path, "db", "downgrade", "-1", "--yes"),
             capture_output=True,
@@ -108,7 +91,7 @@ def test_a_job_that_waited_out_a_downgrade_stops_with_one_line(
         text=True,
     )
     try:
-        wait_for(lambda: write_locks(engine, granted=False) > 0, "the ingest waiting")
+        wait_for(lambda: write_locks(engine, granted=False) > 0, "the ingest waiting", timeout=120)
         schema.downgrade(engine, "-1")
         downgrader.execute(text("SELECT pg_advisory_unlock(:k, 0)"), {"k": int(Lock.WRITE)})
         _, err = ingest.communicate(timeout=120)
