@@ -21,6 +21,7 @@ from sqlalchemy.exc import OperationalError
 
 from geolocate.catalogue import locks
 from geolocate.catalogue.locks import Lock, held
+from geolocate.distributed.partitions import set_folder
 from geolocate.errors import CatalogueBusy, SchemaError
 
 # Bookkeeping of the schema itself: rewritten by every migration, never user data.
@@ -37,12 +38,6 @@ FILE_COLUMNS = (
     ("cell_indexes", "path"),
     ("feature_shards", "path"),
     ("evaluation_runs", "out_dir"),
-)
-# A partition set's folder holds its partitions' indexes and its top tree; its rows name
-# only the parts, so the folder is named from the set (distributed.partitions.set_folder).
-SET_FOLDERS = (
-    "partition_sets",
-    "'indexes/collection-' || collection_id || '/partitions-' || id",
 )
 
 
@@ -107,9 +102,11 @@ def _files(conn: Connection, tables: dict[str, set[str]]) -> set[str]:
                     text(f'SELECT "{column}" FROM "{table}" WHERE "{column}" IS NOT NULL')
                 ).scalars()
             )
-    table, folder = SET_FOLDERS
-    if table in tables:
-        found.update(str(p) for p in conn.execute(text(f"SELECT {folder} FROM {table}")).scalars())
+    if "partition_sets" in tables:
+        # A set's folder holds its partitions' indexes and its top tree; its rows name only
+        # the parts, so the folder is named as the build names it (relative, as rows are).
+        sets = conn.execute(text("SELECT collection_id, id FROM partition_sets"))
+        found.update(str(set_folder(Path(), c, s)) for c, s in sets)
     return found
 
 
